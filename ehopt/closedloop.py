@@ -1,0 +1,156 @@
+"""One symbolic closed loop: plant + controller (+ its observer and adaptive states) + scenario.
+
+:func:`build_closed_loop` assembles the truth plant, a registered controller and the scenario's
+reference and load into a single right-hand side ``x' = rhs(x, t, p)`` and an output map
+``y = outputs(x, t, p)``, frozen as CasADi Functions. Every consumer (simulation, derivation export,
+verification, tuning) uses these Functions, so nothing is derived twice.
+
+The parameter vector ``p`` concatenates four blocks, in this order: the true plant
+(:class:`~ehopt.params.PlantParams`), the controller's nominal plant (same fields), the controller
+gains and the scenario (:class:`~ehopt.scenarios.Scenario`). :meth:`ClosedLoop.pack` builds it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .controllers.base import ControlContext, ControlLaw, Controller, get_controller
+from .errors import InputError
+from .params import PlantParams
+from .plant import STATE_NAMES, truth_rhs
+from .records import Record
+from .scenarios import Scenario, ScenarioSignals
+
+__all__ = ["ClosedLoop", "build_closed_loop", "BASE_OUTPUTS"]
+
+BASE_OUTPUTS = ("x1d", "error", "u", "u_command", "load", "load_pressure")
+"""Signals every closed loop records: reference [m], error y - x1d [m], applied and commanded valve
+input [V], load f_d [N] and load pressure p1 - p2 [Pa]."""
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """A closed loop frozen into CasADi Functions.
+
+    Attributes
+    ----------
+    controller : Controller
+        The controller instance it was built with.
+    rhs : casadi.Function
+        ``rhs(x, t, p) -> x'``.
+    outputs : casadi.Function
+        ``outputs(x, t, p) -> y`` with :attr:`output_names` rows.
+    state_names, output_names : tuple of str
+        Names of the rows of x and y.
+    law : ControlLaw
+        The symbolic law (for derivation export).
+    symbols : dict
+        The SX symbols ``x``, ``t``, ``p`` and the expressions ``xdot``, ``y`` behind the Functions,
+        plus the parameter namespaces ``plant``, ``nominal``, ``gains``, ``scenario``.
+    """
+
+    controller: Controller
+    rhs: ca.Function
+    outputs: ca.Function
+    state_names: tuple[str, ...]
+    output_names: tuple[str, ...]
+    law: ControlLaw
+    symbols: dict
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    def pack(
+        self,
+        plant: PlantParams,
+        gains: Record,
+        scenario: Scenario,
+        nominal: PlantParams | None = None,
+    ) -> np.ndarray:
+        """Parameter vector ``p`` for ``rhs``/``outputs``; ``nominal`` defaults to ``plant``."""
+        gains_type = self.controller.gains_type
+        if not isinstance(gains, gains_type):
+            raise InputError("gains", type(gains).__name__,
+                             f"{gains_type.__name__} for controller {self.controller.name!r}")
+        nominal = plant if nominal is None else nominal
+        return np.concatenate(
+            [plant.to_vector(), nominal.to_vector(), gains.to_vector(), scenario.to_vector()]
+        )
+
+    def initial_state(
+        self,
+        plant: PlantParams,
+        gains: Record,
+        scenario: Scenario,
+        nominal: PlantParams | None = None,
+    ) -> np.ndarray:
+        """Plant at rest at y = 0 with both chambers at (p_s + p_r)/2, then the controller's x0."""
+        nominal = plant if nominal is None else nominal
+        pm = 0.5 * (plant.supply_pressure + plant.return_pressure)
+        x_plant = np.array([0.0, 0.0, pm, pm])
+        return np.concatenate([x_plant, self.law.x0(nominal, gains, scenario)])
+
+    def index(self, name: str) -> int:
+        """Row of a state name in x."""
+        return self.state_names.index(name)
+
+
+def build_closed_loop(controller: str | Controller) -> ClosedLoop:
+    """Assemble the closed loop of the truth plant with a controller.
+
+    Parameters
+    ----------
+    controller : str or Controller
+        A registered controller name (see :func:`ehopt.controllers.controller_names`) or an
+        instance (for controllers with structural options).
+    """
+    ctrl = get_controller(controller) if isinstance(controller, str) else controller
+    sig = ScenarioSignals.build()
+    t = sig.t
+    p_plant, plant = PlantParams.symbols("plant")
+    p_nom, nominal = PlantParams.symbols("nominal")
+    p_gain, gains = ctrl.gains_type.symbols("gains")
+    x_plant = ca.SX.sym("x_plant", 4)
+    u_applied = ca.SX.sym("u_applied")
+    x_dot_true = ca.SX.sym("x_dot_true", 4)
+    ctx = ControlContext(t=t, x=x_plant, nominal=nominal, reference=sig.reference,
+                         u_applied=u_applied, x_dot=x_dot_true)
+    law = ctrl.build(ctx, gains)
+    for what, expr in (("u", law.u), ("state_dot", law.state_dot)):
+        if ca.depends_on(expr, x_dot_true):
+            raise ValueError(f"controller {ctrl.name!r}: {what} uses the true plant derivative")
+
+    u_max = plant["input_limit"]
+    u_sat = ca.fmin(ca.fmax(law.u, -u_max), u_max)
+    xc_dot = ca.substitute(law.state_dot, u_applied, u_sat)
+    plant_dot = truth_rhs(x_plant, u_sat, sig.rod_force, plant)
+    x = ca.vertcat(x_plant, law.state)
+    xdot = ca.vertcat(plant_dot, xc_dot)
+    p = ca.vertcat(p_plant, p_nom, p_gain, sig.p)
+
+    named = {
+        "x1d": sig.reference[0],
+        "error": x_plant[0] - sig.reference[0],
+        "u": u_sat,
+        "u_command": law.u,
+        "load": sig.load,
+        "load_pressure": x_plant[2] - x_plant[3],
+    }
+    for key, expr in law.outputs.items():
+        if key in named:
+            raise ValueError(f"controller output {key!r} clashes with a base output")
+        named[key] = ca.substitute(ca.substitute(expr, u_applied, u_sat), x_dot_true, plant_dot)
+    y = ca.vertcat(*named.values())
+    state_names = STATE_NAMES + tuple(law.state_names)
+    rhs = ca.Function("rhs", [x, t, p], [xdot], ["x", "t", "p"], ["xdot"])
+    outputs = ca.Function("outputs", [x, t, p], [y], ["x", "t", "p"], ["y"])
+    if rhs.has_free() or outputs.has_free():
+        raise ValueError(f"controller {ctrl.name!r} uses symbols outside its context")
+    symbols = {"x": x, "t": t, "p": p, "xdot": xdot, "y": y, "plant": plant, "nominal": nominal,
+               "gains": gains, "scenario": sig, "u": u_sat}
+    return ClosedLoop(controller=ctrl, rhs=rhs, outputs=outputs, state_names=state_names,
+                      output_names=tuple(named), law=law, symbols=symbols)

@@ -1,0 +1,69 @@
+"""Extended state observer of eq. (13) for the lumped disturbance d1.
+
+With the measured position x1, the measured load force x3 = A p_L and the nominal friction f1,
+the observer ::
+
+    x1_hat' = x2_hat + 3 w (x1 - x1_hat)
+    x2_hat' = x3/m - f1(x2) + xe_hat + 3 w^2 (x1 - x1_hat)
+    xe_hat' = w^3 (x1 - x1_hat)
+
+has all three error poles at -w (the bandwidth omega_e) and xe_hat estimates d1 = f/m plus any
+model error in the velocity equation. Its error transfer function from d1 is
+``-(s^3 + 3 w s^2 + 3 w^2 s) / (s + w)^3``; :func:`error_gain` evaluates its magnitude.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .plant import design_f1
+
+__all__ = ["ESO", "build_eso", "error_gain"]
+
+
+@dataclass(frozen=True)
+class ESO:
+    """Symbolic ESO: states, their derivatives and the disturbance estimate.
+
+    Attributes
+    ----------
+    state : casadi.SX
+        ``[x1_hat, x2_hat, xe_hat]`` in m, m/s, m/s^2.
+    state_dot : casadi.SX
+        Their time derivatives.
+    d1_hat : casadi.SX
+        The disturbance estimate xe_hat [m/s^2].
+    velocity_model : casadi.SX
+        ``x3/m - f1(x2) + d1_hat``: the controller's best estimate of x2' [m/s^2].
+    """
+
+    state: ca.SX
+    state_dot: ca.SX
+    d1_hat: ca.SX
+    velocity_model: ca.SX
+
+    names = ("eso_x1", "eso_x2", "eso_d1")
+
+
+def build_eso(x_plant: ca.SX, nominal: dict, omega) -> ESO:
+    """Build the ESO on the measured plant state ``[y, v, p1, p2]`` with the nominal model."""
+    z = ca.SX.sym("eso", 3)
+    x1, x2 = x_plant[0], x_plant[1]
+    x3 = nominal["area"] * (x_plant[2] - x_plant[3])
+    innovation = x1 - z[0]
+    accel_model = x3 / nominal["mass"] - design_f1(x2, nominal)
+    zdot = ca.vertcat(
+        z[1] + 3 * omega * innovation,
+        accel_model + z[2] + 3 * omega**2 * innovation,
+        omega**3 * innovation,
+    )
+    return ESO(state=z, state_dot=zdot, d1_hat=z[2], velocity_model=accel_model + z[2])
+
+
+def error_gain(omega: float, frequency_rad_s: float) -> float:
+    """|d1_hat - d1| / |d1| for a sinusoidal disturbance at ``frequency_rad_s`` (steady state)."""
+    s = 1j * frequency_rad_s
+    return float(np.abs((s**3 + 3 * omega * s**2 + 3 * omega**2 * s) / (s + omega) ** 3))

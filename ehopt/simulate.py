@@ -1,0 +1,295 @@
+"""Fast closed-loop simulation.
+
+A :class:`Simulator` freezes one closed loop, integration method and step into a compiled CasADi
+Function that advances a *chunk* of output samples at once: ``n_sub`` integration steps per output
+sample (``mapaccum``), ``chunk`` samples per call (``mapaccum`` again), outputs evaluated with
+``map``. Python only loops over chunks (1 s of simulated time each by default), which is where the
+progress bar, the finiteness check and the pressure check run. Parameters, gains and the scenario
+are inputs of the compiled code, so one compilation serves every parameter set of a structure.
+
+Outputs are recorded every ``output_dt`` (1 ms by default) whatever the integration step, so memory
+grows with the duration, not with the number of steps.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import casadi as ca
+import numpy as np
+
+from .closedloop import ClosedLoop, build_closed_loop
+from .errors import InputError
+from .integrators import get_method
+from .jit import compile_functions
+from .params import PlantParams
+from .progress import Progress
+from .records import Record
+from .results import SimulationResult, tracking_metrics
+from .scenarios import Scenario
+
+__all__ = ["Simulator", "simulate"]
+
+
+def _positive(name: str, value: float, unit: str = "s") -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or value <= 0:
+        raise InputError(name, value, f"a finite number > 0 {unit}")
+    return float(value)
+
+
+class Simulator:
+    """Compiled simulator of one closed loop with one integration method and step.
+
+    Parameters
+    ----------
+    loop : ClosedLoop or str
+        The closed loop, or a controller name to build one.
+    dt : float
+        Integration step [s] (for ``cvodes``: the largest step).
+    method : str
+        Integration method name, see :func:`ehopt.integrators.method_names`.
+    output_dt : float
+        Interval between recorded samples [s]; rounded to a whole number of steps.
+    chunk : int
+        Output samples advanced per compiled call.
+    backend : {"auto", "native", "vm"}
+        Compiled C (cached on disk) or CasADi's virtual machine.
+    rtol, atol : float
+        Tolerances of the adaptive method.
+    """
+
+    def __init__(
+        self,
+        loop: ClosedLoop | str,
+        *,
+        dt: float = 1e-5,
+        method: str = "rk4",
+        output_dt: float = 1e-3,
+        chunk: int = 1000,
+        backend: str = "auto",
+        rtol: float = 1e-8,
+        atol: float = 1e-10,
+    ):
+        setup_start = time.perf_counter()
+        self.loop = build_closed_loop(loop) if isinstance(loop, str) else loop
+        self.dt = _positive("dt", dt)
+        output_dt = _positive("output_dt", output_dt)
+        self.method = method
+        self._fixed = get_method(method)
+        self.n_sub = max(1, round(output_dt / self.dt))
+        self.output_dt = self.n_sub * self.dt
+        self.chunk = int(chunk)
+        if self.chunk < 1:
+            raise InputError("chunk", chunk, "a whole number >= 1")
+        self.rtol, self.atol = rtol, atol
+        if self._fixed is not None:
+            compiled = compile_functions([self._chunk_function()], name="sim", backend=backend)
+            self._run_chunk = compiled.functions["chunk"]
+            self.backend = compiled.backend
+            self.compile_s = compiled.compile_s
+        else:
+            self._integrator = self._cvodes()
+            self.backend = "cvodes"
+            self.compile_s = 0.0
+        self._out_map = self.loop.outputs
+        self.setup_s = time.perf_counter() - setup_start
+
+    # -- building ----------------------------------------------------------------------------------
+    def _chunk_function(self) -> ca.Function:
+        loop, n_sub, n = self.loop, self.n_sub, self.chunk
+        nx, npar = loop.n_states, loop.rhs.size1_in(2)
+        x, t, h, p = ca.MX.sym("x", nx), ca.MX.sym("t"), ca.MX.sym("h"), ca.MX.sym("p", npar)
+        step = ca.Function("step", [x, t, h, p], [self._fixed.step(loop.rhs, x, t, h, p)])
+        if n_sub > 1:
+            sub = step.mapaccum("substeps", n_sub)
+            x_next = sub(x, t + h * ca.DM(np.arange(n_sub)).T, h, p)[:, -1]
+        else:
+            x_next = step(x, t, h, p)
+        macro = ca.Function("macro", [x, t, h, p], [x_next])
+        x0, T = ca.MX.sym("x0", nx), ca.MX.sym("T", 1, n)
+        X = macro.mapaccum("samples", n)(x0, T, h, p)
+        Y = loop.outputs.map(n)(X, T + h * n_sub, p)
+        return ca.Function("chunk", [x0, T, h, p], [X, Y], ["x0", "T", "h", "p"], ["X", "Y"])
+
+    def _cvodes(self) -> ca.Function:
+        sym = self.loop.symbols
+        s, t0 = ca.SX.sym("s"), ca.SX.sym("t0")
+        ode = ca.substitute(sym["xdot"], sym["t"], t0 + s)
+        dae = {"x": sym["x"], "t": s, "p": ca.vertcat(sym["p"], t0), "ode": ode}
+        grid = self.output_dt * np.arange(1, self.chunk + 1)
+        opts = {"abstol": self.atol, "reltol": self.rtol, "max_step_size": self.dt,
+                "max_num_steps": 10**7}
+        return ca.integrator("cvodes_chunk", "cvodes", dae, 0.0, grid, opts)
+
+    # -- running -----------------------------------------------------------------------------------
+    def run(
+        self,
+        plant: PlantParams,
+        gains: Record,
+        scenario: Scenario,
+        *,
+        duration: float | None = None,
+        nominal: PlantParams | None = None,
+        x0: np.ndarray | None = None,
+        progress: bool = False,
+        pressure_tolerance: float | None = None,
+    ) -> SimulationResult:
+        """Simulate one scenario.
+
+        Parameters
+        ----------
+        plant : PlantParams
+            True plant.
+        gains : Record
+            Gains of the loop's controller (its ``gains_type``).
+        scenario : Scenario
+            Reference and load.
+        duration : float, optional
+            Simulated time [s]; the scenario's own duration by default.
+        nominal : PlantParams, optional
+            The controller's model of the plant; the true plant by default.
+        x0 : ndarray, optional
+            Initial closed-loop state; the loop's default (rest, mid pressure) otherwise.
+        progress : bool
+            Draw a progress bar on a terminal for runs predicted to exceed 1 s.
+        pressure_tolerance : float, optional
+            How far [Pa] a chamber pressure may leave [p_r, p_s] before the run stops;
+            1 % of p_s - p_r by default.
+
+        Returns
+        -------
+        SimulationResult
+            ``status == "failed"`` (arrays up to the last good sample) if the state stopped being
+            finite or a pressure left its range; ``message`` names the time.
+        """
+        duration = scenario.duration if duration is None else _positive("duration", duration)
+        p = self.loop.pack(plant, gains, scenario, nominal)
+        x = self.loop.initial_state(plant, gains, scenario, nominal) if x0 is None else \
+            np.asarray(x0, dtype=float)
+        if x.shape != (self.loop.n_states,):
+            raise InputError("x0", x.shape, f"a vector of {self.loop.n_states} states")
+        tol = 0.01 * (plant.supply_pressure - plant.return_pressure) if pressure_tolerance is None \
+            else pressure_tolerance
+        p_lo, p_hi = plant.return_pressure - tol, plant.supply_pressure + tol
+
+        n_out = max(1, math.ceil(duration / self.output_dt - 1e-9))
+        n_chunks = math.ceil(n_out / self.chunk)
+        y0 = np.asarray(self._out_map(x, 0.0, p)).ravel()
+        times, states, outputs = [np.zeros(1)], [x[None, :]], [y0[None, :]]
+        status, message, steps = "ok", "completed", 0
+        bar = Progress(n_chunks, f"{self.loop.controller.name}/{scenario.name}", enabled=progress)
+        start = time.perf_counter()
+        for k in range(n_chunks):
+            t_start = k * self.chunk * self.output_dt
+            T = t_start + self.output_dt * np.arange(self.chunk)
+            X, Y = self._advance(x, T, p)
+            keep = min(self.chunk, n_out - k * self.chunk)
+            X, Y, T_end = X[:keep], Y[:keep], T[:keep] + self.output_dt
+            bad, why = _first_violation(X, self.loop.state_names, p_lo, p_hi)
+            if bad is not None:
+                status = "failed"
+                message = f"{why} at t = {T_end[bad]:.6g} s"
+                X, Y, T_end = X[:bad], Y[:bad], T_end[:bad]
+            times.append(T_end)
+            states.append(X)
+            outputs.append(Y)
+            steps += len(T_end) * self.n_sub
+            if bad is not None:
+                break
+            x = X[-1]
+            bar.update(k + 1)
+        wall = time.perf_counter() - start
+        bar.close()
+        result = SimulationResult(
+            status=status,
+            message=message,
+            t=np.concatenate(times),
+            states=np.vstack(states),
+            outputs=np.vstack(outputs),
+            state_names=self.loop.state_names,
+            output_names=self.loop.output_names,
+        )
+        result.metrics = tracking_metrics(result["error"], result["u"])
+        result.info = {
+            "scenario": scenario.name,
+            "controller": self.loop.controller.name,
+            "method": self.method,
+            "dt": self.dt,
+            "output_dt": self.output_dt,
+            "duration": float(result.t[-1]),
+            "steps": int(steps) if self._fixed is not None else self._cvodes_steps,
+            "wall_s": wall,
+            "compile_s": self.compile_s,
+            "backend": self.backend,
+        }
+        return result
+
+    def _advance(self, x: np.ndarray, T: np.ndarray, p: np.ndarray):
+        if self._fixed is not None:
+            X, Y = self._run_chunk(x, T[None, :], self.dt, p)
+            return np.asarray(X).T, np.asarray(Y).T
+        sol = self._integrator(x0=x, p=np.append(p, T[0]))
+        X = np.asarray(sol["xf"])
+        Y = np.asarray(self._out_map.map(X.shape[1])(X, (T + self.output_dt)[None, :], p))
+        self._cvodes_steps = getattr(self, "_cvodes_steps", 0) + int(
+            self._integrator.stats().get("nsteps", 0) or 0)
+        return X.T, Y.T
+
+
+def _first_violation(X: np.ndarray, names: tuple[str, ...], p_lo: float, p_hi: float):
+    """Index of the first sample with a non-finite state or a pressure out of range, and why."""
+    finite = np.isfinite(X).all(axis=1)
+    i1, i2 = names.index("p1"), names.index("p2")
+    pres = X[:, [i1, i2]]
+    in_range = (pres >= p_lo).all(axis=1) & (pres <= p_hi).all(axis=1)
+    good = finite & in_range
+    if good.all():
+        return None, ""
+    k = int(np.argmin(good))
+    if not finite[k]:
+        name = names[int(np.argmin(np.isfinite(X[k])))]
+        return k, f"state {name} is not finite ({X[k, names.index(name)]})"
+    for name, col in (("p1", i1), ("p2", i2)):
+        val = X[k, col]
+        if val < p_lo:
+            return k, f"pressure {name} = {val:.4g} Pa fell below the return pressure (range " \
+                      f"[{p_lo:.4g}, {p_hi:.4g}] Pa with tolerance)"
+        if val > p_hi:
+            return k, f"pressure {name} = {val:.4g} Pa rose above the supply pressure (range " \
+                      f"[{p_lo:.4g}, {p_hi:.4g}] Pa with tolerance)"
+    return k, "invalid state"  # pragma: no cover - one of the branches above always applies
+
+
+def simulate(
+    controller: str | ClosedLoop,
+    plant: PlantParams | None = None,
+    gains: Record | None = None,
+    scenario: Scenario | None = None,
+    *,
+    dt: float = 1e-5,
+    method: str = "rk4",
+    duration: float | None = None,
+    **kwargs,
+) -> SimulationResult:
+    """Build (or reuse from the compile cache) a simulator and run one scenario.
+
+    Parameters
+    ----------
+    controller : str or ClosedLoop
+        Controller name or a built closed loop.
+    plant, gains, scenario
+        Defaults: :class:`PlantParams`, the controller's default gains, the low-speed scenario.
+    dt, method, duration
+        See :class:`Simulator` and :meth:`Simulator.run`.
+    **kwargs
+        Passed to :meth:`Simulator.run`.
+    """
+    from .scenarios import load_scenario
+
+    sim = Simulator(controller, dt=dt, method=method)
+    plant = plant or PlantParams()
+    gains = gains or sim.loop.controller.default_gains()
+    scenario = scenario or load_scenario("low-speed")
+    return sim.run(plant, gains, scenario, duration=duration, **kwargs)
