@@ -37,6 +37,27 @@ def _read_record(kind, path: str | None, default):
     return kind.from_toml(path, defaults=default)
 
 
+def _controller_and_gains(name: str, gains_file: str | None):
+    """The controller (with an RBF layout from the file's [rbf] table, if any) and its gains."""
+    from .controllers import get_controller
+    from .controllers.rbf import RBFLayout
+    from .records import read_toml
+
+    controller = get_controller(name)
+    if gains_file is None:
+        return controller, controller.default_gains()
+    data = read_toml(gains_file)
+    allowed = {"gains", "rbf"} if hasattr(controller, "layout") else {"gains"}
+    for key in data:
+        if key not in allowed:
+            raise InputError(f"{gains_file}: {key}", data[key],
+                             f"only the tables {', '.join(f'[{a}]' for a in sorted(allowed))}")
+    if "rbf" in data:
+        controller = type(controller)(layout=RBFLayout.from_dict(data["rbf"]))
+    gains = controller.gains_type.from_dict(data.get("gains", {}), defaults=controller.default_gains())
+    return controller, gains
+
+
 def _simulate_args(sub) -> None:
     from .controllers import controller_names
     from .integrators import method_names
@@ -59,20 +80,21 @@ def _simulate_args(sub) -> None:
 
 
 def _cmd_simulate(args) -> int:
-    from .controllers import get_controller
+    from .closedloop import build_closed_loop
     from .params import PlantParams
-    from .plotting import plot_tracking, save_figure
+    from .plotting import plot_eso, plot_tracking, save_figure
     from .records import atomic_write_text
+    from .reproduce import eso_metrics
     from .scenarios import load_scenario
     from .simulate import Simulator
 
-    controller = get_controller(args.controller)
+    controller, gains = _controller_and_gains(args.controller, args.gains)
     scenario = load_scenario(args.scenario)
     plant = _read_record(PlantParams, args.params, PlantParams())
-    gains = _read_record(controller.gains_type, args.gains, controller.default_gains())
     dt = controller.recommended_dt if args.dt is None else args.dt
-    sim = Simulator(controller.name, dt=dt, method=args.method)
+    sim = Simulator(build_closed_loop(controller), dt=dt, method=args.method)
     result = sim.run(plant, gains, scenario, duration=args.duration, progress=True)
+    result.metrics.update(eso_metrics(result, scenario.load_step_start, scenario.load_sine_start))
     summary = {
         "scenario": scenario.name,
         "controller": controller.name,
@@ -93,6 +115,8 @@ def _cmd_simulate(args) -> int:
         result.save_npz(args.out / f"{stem}.npz")
         result.save_csv(args.out / f"{stem}.csv")
         save_figure(plot_tracking(result), args.out / f"{stem}.png")
+        if "eso_error_N" in result.output_names:
+            save_figure(plot_eso(result), args.out / f"{stem}-eso.png")
         atomic_write_text(args.out / f"{stem}.json", json.dumps(summary, indent=2) + "\n")
     if args.json:
         print(json.dumps(summary))
@@ -109,10 +133,69 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _derive_args(sub) -> None:
+    from .controllers import controller_names
+    from .derive import FORMATS
+
+    p = sub.add_parser("derive", help="print or export the derived control law")
+    p.add_argument("--controller", default="rbfsmeso", help=" | ".join(controller_names()))
+    p.add_argument("--format", default="text", help=" | ".join(FORMATS))
+    p.add_argument("--out", metavar="DIR", type=Path, help="write files instead of printing")
+    p.set_defaults(func=_cmd_derive)
+
+
+def _cmd_derive(args) -> int:
+    from .derive import FORMATS, derive, export_derivation
+
+    if args.format not in FORMATS:
+        raise InputError("--format", args.format, f"one of {', '.join(FORMATS)}")
+    result = export_derivation(derive(args.controller), args.format, args.out)
+    if "text" in result:
+        sys.stdout.write(result["text"])
+    else:
+        for path in result["files"]:
+            print(path)
+    return 0
+
+
+def _reproduce_args(sub) -> None:
+    p = sub.add_parser("reproduce", help="reproduce the paper's results (table and Figs. 5-10)")
+    p.add_argument("--out", metavar="DIR", type=Path, default=Path("results"),
+                   help="output folder (default: results)")
+    p.add_argument("--json", action="store_true", help="print the table as JSON")
+    p.add_argument("--stiff", action="store_true",
+                   help="simulate the paper-faithful law with CVODES (slow, minutes)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="simulated time [s] (default 20; shorter only for quick checks)")
+    p.set_defaults(func=_cmd_reproduce)
+
+
+def _cmd_reproduce(args) -> int:
+    from .reproduce import default_runs, reproduce
+    from .simulate import _positive
+
+    if args.duration is not None:
+        _positive("--duration", args.duration)
+    repro = reproduce(args.out, runs=default_runs(stiff=args.stiff), duration=args.duration,
+                      progress=True)
+    if args.json:
+        print(json.dumps(repro.to_json()))
+    else:
+        sys.stdout.write(repro.table_markdown())
+        print(f"written to {args.out}/ ({len(repro.files)} files, {repro.wall_s:.1f} s)")
+    failed = [r for r in repro.rows if r["status"] != "ok"]
+    for r in failed:
+        print(f"ehopt reproduce: {r['controller']} / {r['scenario']}: {r['message']}",
+              file=sys.stderr)
+    return 1 if failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="ehopt", description="Electro-hydraulic actuator control workbench.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _simulate_args(sub)
+    _derive_args(sub)
+    _reproduce_args(sub)
     return parser
 
 

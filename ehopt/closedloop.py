@@ -114,7 +114,7 @@ def build_closed_loop(controller: str | Controller) -> ClosedLoop:
     p_plant, plant = PlantParams.symbols("plant")
     p_nom, nominal = PlantParams.symbols("nominal")
     p_gain, gains = ctrl.gains_type.symbols("gains")
-    x_plant = ca.SX.sym("x_plant", 4)
+    x_plant = ca.vertcat(*[ca.SX.sym(n) for n in STATE_NAMES])
     u_applied = ca.SX.sym("u_applied")
     x_dot_true = ca.SX.sym("x_dot_true", 4)
     ctx = ControlContext(t=t, x=x_plant, nominal=nominal, reference=sig.reference,

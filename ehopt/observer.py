@@ -45,12 +45,12 @@ class ESO:
     d1_hat: ca.SX
     velocity_model: ca.SX
 
-    names = ("eso_x1", "eso_x2", "eso_d1")
+    names = ("x1_hat", "x2_hat", "d1_hat")
 
 
 def build_eso(x_plant: ca.SX, nominal: dict, omega) -> ESO:
     """Build the ESO on the measured plant state ``[y, v, p1, p2]`` with the nominal model."""
-    z = ca.SX.sym("eso", 3)
+    z = ca.vertcat(*[ca.SX.sym(n) for n in ESO.names])
     x1, x2 = x_plant[0], x_plant[1]
     x3 = nominal["area"] * (x_plant[2] - x_plant[3])
     innovation = x1 - z[0]

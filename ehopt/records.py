@@ -141,10 +141,14 @@ class Record:
 
     @classmethod
     def symbols(cls, prefix: str = "") -> tuple[ca.SX, dict[str, ca.SX]]:
-        """A CasADi symbol vector for the numeric fields and a name -> element mapping."""
+        """A CasADi symbol vector for the numeric fields and a name -> element mapping.
+
+        Each element is a scalar symbol named ``prefix.field`` (or just ``field``), so printed
+        expressions read ``nominal.mass`` rather than ``p_5``.
+        """
         names = cls.names()
-        vec = ca.SX.sym(prefix or cls.__name__, len(names))
-        return vec, {n: vec[i] for i, n in enumerate(names)}
+        elems = [ca.SX.sym(f"{prefix}.{n}" if prefix else n) for n in names]
+        return ca.vertcat(*elems) if elems else ca.SX(0, 1), dict(zip(names, elems))
 
     def replace(self, **changes: Any) -> Self:
         """A copy with some fields changed (validated again)."""

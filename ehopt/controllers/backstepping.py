@@ -70,12 +70,13 @@ class RBFSMESOGains(Record):
     """Slope of the switching term atan(K2 s2) [1/N]."""
     mu: float = quantity(50.0, "1/s", lo=0.0, why="chosen: linear part of the s1 reaching law")
     """Linear gain of the s1 loop (eq. 18) [1/s]."""
-    eta1: float = quantity(0.5, "m/s^2", lo=0.0,
-                           why="chosen: above the ESO error bound |d1~| <= 0.3 m/s^2 (eq. 24)")
+    eta1: float = quantity(3.0, "m/s^2", lo=0.0,
+                           why="chosen: 20x the ESO error bound (eq. 24); sets the s1 bandwidth")
     """Switching gain of the s1 loop [m/s^2]."""
-    eta2: float = quantity(2.0e6, "N/s", lo=0.0, why="chosen: above |alpha' error| + RBF error")
+    eta2: float = quantity(2.0e7, "N/s", lo=0.0,
+                           why="chosen: above the RBF errors |f2~| + |g~ u| (eq. 40), ~1e7 N/s")
     """Switching gain of the s2 loop [N/s]."""
-    omega_e: float = quantity(1000.0, "rad/s", lo=0.0, lo_open=True,
+    omega_e: float = quantity(2000.0, "rad/s", lo=0.0, lo_open=True,
                               why="chosen: ESO errors below the paper's 50/120/666 N")
     """ESO bandwidth omega_e [rad/s]."""
 
@@ -87,7 +88,10 @@ class CorrectedGains(RBFSMESOGains):
     K2: float = quantity(0.01, "1/N", lo=0.0, lo_open=True,
                          why="rescaled: boundary layer of 100 N instead of 1 mN")
     """Slope of the switching term (2/pi) atan(K2 s2) [1/N]."""
-    mu2: float = quantity(5000.0, "1/s", lo=0.0, why="chosen: s2 loop 5x faster than s1")
+    eta2: float = quantity(2.0e6, "N/s", lo=0.0,
+                           why="chosen: 3x the alpha-dot error (d alpha/d x2) d1~ ~ 6e5 N/s")
+    """Switching gain of the s2 loop [N/s]."""
+    mu2: float = quantity(3000.0, "1/s", lo=0.0, why="chosen: s2 loop faster than the s1 loop")
     """Linear gain of the s2 loop [1/s]."""
     rho_s2: float = quantity(1.0, "s^2/kg^2", lo=0.0, lo_open=True,
                              why="paper's V1 + L2: unit weight on s2^2/2")
@@ -147,8 +151,7 @@ def derive_backstepping(ctx: ControlContext, G: dict, eso_state: ca.SX, eso_dot:
     for i, name in ((2, "p1"), (3, "p2")):
         if ca.depends_on(alpha, x[i]):  # alpha' would need p1', which the controller cannot know
             raise ValueError(f"alpha depends on {name}; alpha-dot would need its derivative")
-    deps = ca.vertcat(x1, x2, eso_state, t)
-    rates = ca.vertcat(x2, x2_dot_estimate, eso_dot, 1)
+    deps, rates = _dependencies(ctx, eso_state, eso_dot, x2_dot_estimate)
     alpha_dot = ca.jtimes(alpha, deps, rates)
     gradient = {"x1": ca.jacobian(alpha, x1), "x2": ca.jacobian(alpha, x2),
                 "eso": ca.jacobian(alpha, eso_state), "t": ca.jacobian(alpha, t)}
@@ -158,6 +161,28 @@ def derive_backstepping(ctx: ControlContext, G: dict, eso_state: ca.SX, eso_dot:
     return BacksteppingTerms(e1=e1, e1_dot=e1_dot, x2d=x2d, x2d_dot=x2d_dot, e2=e2, e2_dot=e2_dot,
                              s1=s1, alpha=alpha, alpha_gradient=gradient, alpha_dot=alpha_dot,
                              x3=x3, e3=e3, s2=s2, x2_dot_estimate=x2_dot_estimate)
+
+
+def _dependencies(ctx: ControlContext, eso_state, eso_dot, x2_dot):
+    """Everything alpha may depend on, with its rate of change.
+
+    The reference enters either as expressions of t (simulation) or, in the export of
+    ``ehopt derive``, as free symbols x1d, x1d', ...; then ``d x1d^(k) / dt = x1d^(k+1)``.
+    """
+    deps = [ctx.x[0], ctx.x[1], eso_state, ctx.t]
+    rates = [ctx.x[1], x2_dot, eso_dot, ca.SX(1)]
+    r = ctx.reference
+    for k in range(len(r) - 1):
+        if r[k].is_symbolic():
+            deps.append(r[k])
+            rates.append(r[k + 1])
+    return ca.vertcat(*deps), ca.vertcat(*rates)
+
+
+def alpha_dot_along(alpha, ctx: ControlContext, eso_state, eso_dot, x2_dot):
+    """Total derivative of ``alpha`` given a value of x2' (estimated or true)."""
+    deps, rates = _dependencies(ctx, eso_state, eso_dot, x2_dot)
+    return ca.jtimes(alpha, deps, rates)
 
 
 class _RBFSMESOBase(Controller):
@@ -178,7 +203,8 @@ class _RBFSMESOBase(Controller):
         bs = derive_backstepping(ctx, G, eso.state, eso.state_dot, eso.d1_hat, eso.velocity_model)
         h = self.basis.symbolic(ca.vertcat(ctx.x[0], ctx.x[1], bs.x3))
         n = self.basis.size
-        wf, wg = ca.SX.sym("w_f2", n), ca.SX.sym("w_g", n)
+        wf = ca.vertcat(*[ca.SX.sym(f"w_f2_{j}") for j in range(n)])
+        wg = ca.vertcat(*[ca.SX.sym(f"w_g_{j}") for j in range(n)])
         g_floor = self.layout.g_floor_fraction * nominal_g_reference(N)
         s1, s2 = bs.s1, bs.s2
         sign = -1.0 if self.adaptation == "derived" else 1.0
@@ -217,11 +243,20 @@ class _RBFSMESOBase(Controller):
         d1_true = x2_dot_true - x3_true / N["mass"] + design_f1(ctx.x[1], N)
         outputs = {
             "s1": s1, "s2": s2, "e3": bs.e3, "alpha": bs.alpha, "alpha_dot": bs.alpha_dot,
-            "alpha_dot_true": ca.jtimes(bs.alpha, ca.vertcat(ctx.x[0], ctx.x[1], eso.state, ctx.t),
-                                        ca.vertcat(ctx.x[1], x2_dot_true, eso.state_dot, 1)),
-            "d1_hat": eso.d1_hat, "d1": d1_true,
+            "alpha_dot_true": alpha_dot_along(bs.alpha, ctx, eso.state, eso.state_dot, x2_dot_true),
+            "dalpha_dx2": bs.alpha_gradient["x2"], "d1_hat": eso.d1_hat, "d1": d1_true,
             "eso_error_N": N["mass"] * (eso.d1_hat - d1_true),
+            "disturbance_N": N["mass"] * d1_true, "disturbance_estimate_N": N["mass"] * eso.d1_hat,
             "f2_hat": f2_hat, "f2": design_f2(ctx.x[0], ctx.x[1], x3_true, N), "g_hat": g_hat,
+        }
+        terms = {
+            "e1": bs.e1, "e1_dot": bs.e1_dot, "x2d": bs.x2d, "x2d_dot": bs.x2d_dot, "e2": bs.e2,
+            "e2_dot": bs.e2_dot, "s1": s1, "alpha": bs.alpha, "alpha_dot": bs.alpha_dot,
+            "x3": bs.x3, "e3": bs.e3, "s2": s2, "x2_dot_estimate": bs.x2_dot_estimate,
+            "d1_hat": eso.d1_hat, "eso_state": eso.state, "eso_dot": eso.state_dot, "h": h,
+            "w_f2": wf, "w_g": wg, "f2_hat": f2_hat, "g_hat": g_hat, "bracket": bracket, "u": u,
+            "w_f2_dot": wf_dot, "w_g_dot_raw": raw_g, "w_g_dot": wg_dot,
+            "alpha_gradient_x2": bs.alpha_gradient["x2"],
         }
         return ControlLaw(
             u=u,
@@ -230,6 +265,7 @@ class _RBFSMESOBase(Controller):
             state_dot=ca.vertcat(eso.state_dot, wf_dot, wg_dot),
             outputs=outputs,
             initial_state=initial_state,
+            terms=terms,
         )
 
 
@@ -249,7 +285,7 @@ class RBFSMESOCorrected(_RBFSMESOBase):
     gains_type = CorrectedGains
     summary = "RBFSMESO with linear s2 term, rescaled K2 and the e3/m coupling cancelled"
     corrected = True
-    recommended_dt = 5e-5
+    recommended_dt = 1e-4
 
 
 @register

@@ -79,6 +79,9 @@ class ControlLaw:
         Named signals recorded by the simulator (units in the name's documentation).
     initial_state : callable
         ``initial_state(nominal: PlantParams, gains: Record, scenario: Scenario) -> ndarray``.
+    terms : dict of str to casadi.SX
+        Intermediate terms of the derivation (errors, sliding surfaces, alpha, ...), not recorded
+        but available to the export (``ehopt derive``) and to the verification claims.
     """
 
     u: ca.SX
@@ -87,6 +90,7 @@ class ControlLaw:
     state_dot: ca.SX
     outputs: dict = field(default_factory=dict)
     initial_state: Callable[[PlantParams, Record, Scenario], np.ndarray] | None = None
+    terms: dict = field(default_factory=dict)
 
     def x0(self, nominal: PlantParams, gains: Record, scenario: Scenario) -> np.ndarray:
         """Initial controller state (zeros unless the law says otherwise)."""

@@ -1,0 +1,225 @@
+"""Reproduction of the paper's simulation results (section 3, Figs. 5-10): ``ehopt reproduce``.
+
+Both scenarios are simulated with the PID baseline, the paper-faithful RBFSMESO law and the
+corrected law. Every run is repeated with half the step, and the table states how much the maximum
+error moved, so a figure that depends on the step (the chattering of the paper-faithful law under
+an explicit method) is visible as such. ``stiff=True`` simulates the paper-faithful law with CVODES
+(BDF) instead, which resolves its continuous-time solution but takes minutes.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .params import PlantParams
+from .records import atomic_write_text
+from .results import SimulationResult
+from .scenarios import load_scenario
+from .simulate import Simulator
+
+__all__ = ["PAPER_FIGURES", "RunSpec", "Reproduction", "reproduce", "eso_metrics"]
+
+PAPER_FIGURES = {
+    "max_abs_error_m": {
+        ("pid", "low-speed"): 0.42e-3,
+        ("pid", "high-speed"): 2.8e-3,
+        ("rbfsmeso", "low-speed"): 0.006e-3,
+        ("rbfsmeso", "high-speed"): 0.0087e-3,
+    },
+    "eso_error_N": {
+        ("low-speed", "step"): 50.0,
+        ("low-speed", "sine"): 120.0,
+        ("high-speed", "sine"): 666.0,
+    },
+}
+"""Figures stated in the paper's text: maximum tracking errors [m], ESO errors [N]."""
+
+CONVERGED = 0.01
+"""Relative change of the maximum error under step halving below which a run counts converged."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One controller as reproduced: name, integration method and step."""
+
+    controller: str
+    method: str
+    dt: float
+
+    @property
+    def paper_key(self) -> str:
+        return "pid" if self.controller == "pid" else "rbfsmeso"
+
+
+def default_runs(stiff: bool = False) -> list[RunSpec]:
+    """PID and the corrected law at their recommended RK4 steps; the paper's law at 1e-5 s (RK4)
+    or with CVODES when ``stiff``."""
+    paper = RunSpec("rbfsmeso", "cvodes", 1e-3) if stiff else RunSpec("rbfsmeso", "rk4", 1e-5)
+    return [RunSpec("pid", "rk4", 1e-4), paper, RunSpec("rbfsmeso-corrected", "rk4", 1e-4)]
+
+
+def eso_metrics(result: SimulationResult, load_step_start: float, load_sine_start: float) -> dict:
+    """Largest |ESO error| [N] overall, during the step load and during the sinusoidal load."""
+    if "eso_error_N" not in result.output_names:
+        return {}
+    err, t = np.abs(result["eso_error_N"]), result.t
+    step = (t >= load_step_start) & (t < load_sine_start)
+    sine = t >= load_sine_start
+    return {
+        "eso_max_error_N": float(err.max()),
+        "eso_step_max_error_N": float(err[step].max()) if step.any() else float("nan"),
+        "eso_sine_max_error_N": float(err[sine].max()) if sine.any() else float("nan"),
+    }
+
+
+@dataclass
+class Reproduction:
+    """Outcome of :func:`reproduce`: one row per (controller, scenario) and the files written."""
+
+    rows: list[dict]
+    files: list[Path] = field(default_factory=list)
+    wall_s: float = 0.0
+
+    def table_markdown(self) -> str:
+        """The reproduction table in Markdown, beside the paper's figures."""
+        lines = [
+            "| controller | scenario | method, dt [s] | max abs e [mm] | paper [mm] | vs paper | "
+            "change at dt/2 | ESO step / sine max [N] | paper ESO [N] | wall [s] |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in self.rows:
+            paper = r["paper_max_abs_error_m"]
+            ratio = r["max_abs_error_m"] / paper
+            verdict = "at or below" if ratio <= 1 else f"{ratio:.2f}x above"
+            halving = r.get("halving_rel_change")
+            conv = "n/a" if halving is None else (
+                f"{100 * halving:.2g} %" + ("" if halving <= CONVERGED else " (not converged)"))
+            eso = ("-" if "eso_step_max_error_N" not in r else
+                   f"{r['eso_step_max_error_N']:.0f} / {r['eso_sine_max_error_N']:.0f}")
+            peso = r.get("paper_eso_N", "-")
+            lines.append(
+                f"| {r['controller']} | {r['scenario']} | {r['method']}, {r['dt']:g} | "
+                f"{1e3 * r['max_abs_error_m']:.4g} | {1e3 * paper:.4g} | {verdict} "
+                f"({ratio:.3g}) | {conv} | {eso} | {peso} | {r['wall_s']:.2f} |")
+        return "\n".join(lines) + "\n"
+
+    def to_json(self) -> dict:
+        return {"rows": self.rows, "wall_s": self.wall_s, "converged_threshold": CONVERGED,
+                "paper": {"max_abs_error_m": {f"{c}/{s}": v for (c, s), v in
+                                              PAPER_FIGURES["max_abs_error_m"].items()},
+                          "eso_error_N": {f"{s}/{p}": v for (s, p), v in
+                                          PAPER_FIGURES["eso_error_N"].items()}}}
+
+
+def _paper_eso(scenario: str) -> str:
+    figs = PAPER_FIGURES["eso_error_N"]
+    parts = [f"{figs[(scenario, k)]:.0f}" if (scenario, k) in figs else "-" for k in ("step", "sine")]
+    return " / ".join(parts)
+
+
+def reproduce(
+    out: str | os.PathLike | None = None,
+    *,
+    runs: list[RunSpec] | None = None,
+    scenarios: tuple[str, ...] = ("low-speed", "high-speed"),
+    duration: float | None = None,
+    halving: bool = True,
+    plots: bool = True,
+    progress: bool = False,
+) -> Reproduction:
+    """Simulate every run on every scenario, compare with the paper, write table and figures.
+
+    Parameters
+    ----------
+    out : path, optional
+        Folder for ``reproduction.md``, ``reproduction.json`` and the figures.
+    runs : list of RunSpec, optional
+        Controllers with their methods and steps; :func:`default_runs` by default.
+    scenarios : tuple of str
+        Scenario names.
+    duration : float, optional
+        Simulated time [s]; the scenarios' 20 s by default (shorter only for quick checks).
+    halving : bool
+        Repeat each fixed-step run at dt/2 and report the change of the maximum error.
+    plots : bool
+        Write PNG figures like the paper's Figs. 5-10.
+    progress : bool
+        Print one line per run on stderr when it is a terminal.
+    """
+    runs = default_runs() if runs is None else runs
+    plant = PlantParams()
+    start = time.perf_counter()
+    rows, results = [], {}
+    for spec in runs:
+        sim = Simulator(spec.controller, dt=spec.dt, method=spec.method)
+        half = Simulator(spec.controller, dt=spec.dt / 2, method=spec.method) \
+            if halving and spec.method != "cvodes" else None
+        gains = sim.loop.controller.default_gains()
+        for name in scenarios:
+            sc = load_scenario(name)
+            if progress and sys.stderr.isatty():
+                print(f"reproduce: {spec.controller} / {name} ...", file=sys.stderr, flush=True)
+            res = sim.run(plant, gains, sc, duration=duration)
+            row = {"controller": spec.controller, "scenario": name, "method": spec.method,
+                   "dt": spec.dt, "status": res.status, "message": res.message, **res.metrics,
+                   "wall_s": res.info["wall_s"], "compile_s": sim.compile_s,
+                   "steps": res.info["steps"], "duration": res.info["duration"],
+                   "paper_max_abs_error_m": PAPER_FIGURES["max_abs_error_m"][(spec.paper_key, name)],
+                   "gains": gains.to_dict()}
+            row.update(eso_metrics(res, sc.load_step_start, sc.load_sine_start))
+            if "eso_max_error_N" in row:
+                row["paper_eso_N"] = _paper_eso(name)
+            if half is not None:
+                res_half = half.run(plant, gains, sc, duration=duration)
+                e0, e1 = res.metrics["max_abs_error_m"], res_half.metrics["max_abs_error_m"]
+                row["halving_max_abs_error_m"] = e1
+                row["halving_rel_change"] = float(abs(e0 - e1) / max(abs(e1), 1e-300))
+            rows.append(row)
+            results[(spec.controller, name)] = res
+    repro = Reproduction(rows=rows, wall_s=time.perf_counter() - start)
+    if out is not None:
+        folder = Path(out)
+        folder.mkdir(parents=True, exist_ok=True)
+        if plots:
+            repro.files += _figures(results, folder)
+        md = folder / "reproduction.md"
+        atomic_write_text(md, _markdown(repro))
+        js = folder / "reproduction.json"
+        atomic_write_text(js, json.dumps(repro.to_json(), indent=2) + "\n")
+        repro.files += [md, js]
+    return repro
+
+
+def _markdown(repro: Reproduction) -> str:
+    return ("# Reproduction of the paper's simulation results\n\n"
+            "Generated by `ehopt reproduce`. Paper figures from section 3 of the paper; the ESO "
+            "columns give the largest |m (d1_hat - d1)| during the step load (5-15 s) and the "
+            "sinusoidal load (from 15 s). 'change at dt/2' is the relative change of the maximum "
+            f"error when the step is halved (converged below {100 * CONVERGED:g} %).\n\n"
+            + repro.table_markdown()
+            + f"\nTotal wall time {repro.wall_s:.1f} s.\n")
+
+
+def _figures(results: dict, folder: Path) -> list[Path]:
+    from .plotting import plot_eso, plot_tracking, save_figure
+
+    numbers = {("pid", "low-speed"): 5, ("pid", "high-speed"): 8, ("rbf", "low-speed"): 6,
+               ("rbf", "high-speed"): 9}
+    files = []
+    for (ctrl, scen), res in results.items():
+        fig_no = numbers[("pid" if ctrl == "pid" else "rbf", scen)]
+        files.append(save_figure(plot_tracking(res), folder / f"fig{fig_no}_{ctrl}_{scen}.png"))
+    for scen, fig_no in (("low-speed", 7), ("high-speed", 10)):
+        for ctrl in ("rbfsmeso-corrected", "rbfsmeso"):
+            if (ctrl, scen) in results:
+                files.append(save_figure(plot_eso(results[(ctrl, scen)]),
+                                         folder / f"fig{fig_no}_eso_{scen}.png"))
+                break
+    return files

@@ -1,0 +1,68 @@
+"""ehopt reproduce: the pipeline in a short mode, and the paper's targets over the full 20 s."""
+
+import json
+
+import pytest
+
+from ehopt.cli import main
+from ehopt.reproduce import PAPER_FIGURES, RunSpec, default_runs, reproduce
+
+
+def test_short_pipeline_writes_table_json_and_figures(tmp_path):
+    repro = reproduce(tmp_path, duration=0.3)
+    assert len(repro.rows) == 6
+    names = {p.name for p in tmp_path.iterdir()}
+    assert {"reproduction.md", "reproduction.json", "fig5_pid_low-speed.png",
+            "fig6_rbfsmeso-corrected_low-speed.png", "fig7_eso_low-speed.png",
+            "fig8_pid_high-speed.png", "fig9_rbfsmeso_high-speed.png",
+            "fig10_eso_high-speed.png"} <= names
+    data = json.loads((tmp_path / "reproduction.json").read_text())
+    assert {r["controller"] for r in data["rows"]} == {"pid", "rbfsmeso", "rbfsmeso-corrected"}
+    assert all("halving_rel_change" in r for r in data["rows"])
+    md = (tmp_path / "reproduction.md").read_text()
+    assert md.count("\n| ") == 7  # header + 6 rows
+
+
+def test_pid_lands_near_the_paper_and_the_corrected_law_beats_it(tmp_path):
+    """Full 20 s runs: the calibrated PID within 1.25x of 0.42 / 2.8 mm; the corrected RBFSMESO
+    at or below 0.006 / 0.0087 mm, and its ESO below the paper's 50 / 120 / 666 N."""
+    runs = [r for r in default_runs() if r.controller != "rbfsmeso"]
+    repro = reproduce(None, runs=runs, halving=False, plots=False)
+    rows = {(r["controller"], r["scenario"]): r for r in repro.rows}
+    for scen in ("low-speed", "high-speed"):
+        pid = rows[("pid", scen)]
+        ratio = pid["max_abs_error_m"] / PAPER_FIGURES["max_abs_error_m"][("pid", scen)]
+        assert 1 / 1.25 <= ratio <= 1.25, (scen, ratio)
+        rbf = rows[("rbfsmeso-corrected", scen)]
+        assert rbf["max_abs_error_m"] <= PAPER_FIGURES["max_abs_error_m"][("rbfsmeso", scen)]
+        assert rbf["status"] == "ok"
+    low, high = rows[("rbfsmeso-corrected", "low-speed")], rows[("rbfsmeso-corrected", "high-speed")]
+    assert low["eso_step_max_error_N"] <= 50 and low["eso_sine_max_error_N"] <= 120
+    assert high["eso_sine_max_error_N"] <= 666
+
+
+def test_paper_faithful_law_with_rk4_at_its_step(tmp_path):
+    """The paper's law at 1e-5 s (explicit RK4): at or below the paper in both scenarios, but the
+    maximum error still moves under step halving (discrete chattering of atan(K2 s2))."""
+    repro = reproduce(None, runs=[RunSpec("rbfsmeso", "rk4", 1e-5)], plots=False,
+                      scenarios=("low-speed",), duration=8.0)
+    row = repro.rows[0]
+    assert row["status"] == "ok"
+    assert row["max_abs_error_m"] <= PAPER_FIGURES["max_abs_error_m"][("rbfsmeso", "low-speed")]
+    assert row["halving_rel_change"] > 0.05
+
+
+@pytest.mark.slow
+def test_paper_faithful_law_with_cvodes_low_speed():
+    repro = reproduce(None, runs=default_runs(stiff=True)[1:2], plots=False,
+                      scenarios=("low-speed",))
+    row = repro.rows[0]
+    assert row["status"] == "ok"
+    assert row["max_abs_error_m"] <= PAPER_FIGURES["max_abs_error_m"][("rbfsmeso", "low-speed")]
+
+
+def test_cli_reproduce_json(capsys, tmp_path):
+    code = main(["reproduce", "--out", str(tmp_path), "--duration", "0.2", "--json"])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert len(json.loads(out)["rows"]) == 6
