@@ -190,12 +190,132 @@ def _cmd_reproduce(args) -> int:
     return 1 if failed else 0
 
 
+def _claim_files(path: Path) -> list[Path]:
+    if path.is_dir():
+        files = sorted(p for p in path.glob("*.toml"))
+        if not files:
+            raise InputError("claims", str(path), "a folder with claim .toml files")
+        return files
+    if not path.exists():
+        raise InputError("claim", str(path), "an existing claim .toml file or folder")
+    return [path]
+
+
+def _verify_args(sub) -> None:
+    from .verify.check import LEVELS
+
+    p = sub.add_parser("verify", help="check Lyapunov claims (exit 0 certified, 1 refuted, "
+                       "3 undecided)")
+    p.add_argument("claims", type=Path, help="a claim .toml file or a folder of them")
+    p.add_argument("--level", default="sound", help=" | ".join(LEVELS))
+    p.add_argument("--json", action="store_true", help="print one JSON object per claim")
+    p.add_argument("--max-seconds", type=float, metavar="S", help="budget of the sound level")
+    p.add_argument("--no-write", action="store_true",
+                   help="do not write certificates (written beside each claim at level sound)")
+    p.set_defaults(func=_cmd_verify)
+
+
+def _outcome_code(results) -> int:
+    """0 if every claim ended as expected (certified unless it says otherwise), else 1 / 3."""
+    codes = []
+    for r in results:
+        expect = r.claim.expect or "certified"
+        if r.status == expect:
+            codes.append(0)
+        elif r.status == "undecided":
+            codes.append(3)
+        else:
+            codes.append(1)
+    return max(codes) if 1 not in codes else 1
+
+
+def _cmd_verify(args) -> int:
+    from .progress import Progress
+    from .verify.check import LEVELS, verify_claim
+
+    if args.level not in LEVELS:
+        raise InputError("--level", args.level, f"one of {', '.join(LEVELS)}")
+    if args.max_seconds is not None and not args.max_seconds > 0:
+        raise InputError("--max-seconds", args.max_seconds, "a number > 0 s")
+    from .verify.claims import load_claim
+
+    files = _claim_files(args.claims)
+    claims = [load_claim(f) for f in files]  # all parse errors before any work
+    results = []
+    for claim in claims:
+        bar = Progress(claim.budget["max_boxes"], f"verify {claim.name}", enabled=True)
+        res = verify_claim(claim, args.level, max_seconds=args.max_seconds,
+                           progress=lambda done, _: bar.update(done))
+        bar.close()
+        if args.level == "sound" and not args.no_write:
+            res.write_certificate()
+        results.append(res)
+        if args.json:
+            print(json.dumps(res.summary()))
+        else:
+            print(f"{claim.name}: {res.status} ({res.level}) - {res.message}")
+    if len(results) == 1:
+        return results[0].exit_code
+    return _outcome_code(results)
+
+
+def _report_args(sub) -> None:
+    p = sub.add_parser("report", help="stability-certificate report (Markdown, HTML) with the "
+                       "reproduction table")
+    p.add_argument("--out", metavar="DIR", type=Path, default=Path("results"),
+                   help="output folder (default: results)")
+    p.add_argument("--proofs", metavar="DIR", type=Path, default=Path("proofs"),
+                   help="folder of claims (default: proofs)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="simulated time of the reproduction [s] (default 20)")
+    p.set_defaults(func=_cmd_report)
+
+
+def _cmd_report(args) -> int:
+    from .report import write_report
+    from .reproduce import reproduce
+    from .simulate import _positive
+    from .verify.bounds import e1_bound
+    from .verify.check import verify_claim
+    from .verify.claims import load_claim
+
+    if args.duration is not None:
+        _positive("--duration", args.duration)
+    claims = [load_claim(f) for f in _claim_files(args.proofs)]
+    results = []
+    for claim in claims:
+        res = verify_claim(claim, "sound")
+        res.write_certificate(args.out / "certificates" / f"{claim.name}.cert.json")
+        results.append(res)
+        print(f"{claim.name}: {res.status}", file=sys.stderr)
+    repro = reproduce(args.out, duration=args.duration, progress=True)
+    simulated = {}
+    for row in repro.rows:
+        if row["controller"] != "pid":
+            simulated.setdefault(row["scenario"], {})[row["controller"]] = row["max_abs_error_m"]
+    e1_rows = []
+    for res in results:
+        bound = e1_bound(res)
+        if bound is None:
+            continue
+        scen = next((s for s in simulated if s in res.claim.name), None)
+        for s in ([scen] if scen else sorted(simulated)):
+            e1_rows.append({"scenario": s, "claim": res.claim.name, "bound_m": bound,
+                            "simulated": simulated.get(s, {})})
+    files = write_report(args.out, results, repro, e1_rows)
+    for f in files:
+        print(f)
+    return _outcome_code(results)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="ehopt", description="Electro-hydraulic actuator control workbench.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _simulate_args(sub)
     _derive_args(sub)
     _reproduce_args(sub)
+    _verify_args(sub)
+    _report_args(sub)
     return parser
 
 

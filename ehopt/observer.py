@@ -14,6 +14,7 @@ model error in the velocity equation. Its error transfer function from d1 is
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import casadi as ca
@@ -21,7 +22,7 @@ import numpy as np
 
 from .plant import design_f1
 
-__all__ = ["ESO", "build_eso", "error_gain"]
+__all__ = ["ESO", "build_eso", "error_gain", "error_bound", "load_rate_bound"]
 
 
 @dataclass(frozen=True)
@@ -67,3 +68,28 @@ def error_gain(omega: float, frequency_rad_s: float) -> float:
     """|d1_hat - d1| / |d1| for a sinusoidal disturbance at ``frequency_rad_s`` (steady state)."""
     s = 1j * frequency_rad_s
     return float(np.abs((s**3 + 3 * omega * s**2 + 3 * omega**2 * s) / (s + omega) ** 3))
+
+
+def load_rate_bound(scenario, mass: float) -> float:
+    """Upper bound of |d1'| = |f'| / m for a scenario's load [m/s^3].
+
+    The smooth step ``F_s (1 - exp(-r tau^3))`` rises fastest at ``tau^3 = 2 / (3 r)``, with rate
+    ``3 r tau^2 exp(-r tau^3) F_s``; the sine adds at most ``2 pi f_w F_w``.
+    """
+    r = scenario.load_step_rate
+    step = 0.0
+    if r > 0:
+        tau = (2.0 / (3.0 * r)) ** (1.0 / 3.0)
+        step = abs(scenario.load_step) * 3 * r * tau**2 * math.exp(-r * tau**3)
+    wave = abs(scenario.load_sine) * 2 * math.pi * scenario.load_sine_frequency
+    return (step + wave) / mass
+
+
+def error_bound(omega: float, scenario, mass: float) -> float:
+    """Bound on |d1_hat - d1| [m/s^2] for a scenario, with an exact model and zero initial error.
+
+    The error obeys ``d1~ = H(s) d1'`` with ``H(s) = (s^2 + 3 w s + 3 w^2) / (s + w)^3``, whose
+    impulse response ``exp(-w t) (1 + w t + w^2 t^2 / 2)`` is positive, so its L1 norm is
+    ``H(0) = 3 / w`` and ``|d1~| <= (3 / w) sup |d1'|``.
+    """
+    return 3.0 / omega * load_rate_bound(scenario, mass)

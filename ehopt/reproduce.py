@@ -59,9 +59,9 @@ class RunSpec:
 
 
 def default_runs(stiff: bool = False) -> list[RunSpec]:
-    """PID and the corrected law at their recommended RK4 steps; the paper's law at 1e-5 s (RK4)
+    """PID and the corrected law at their recommended RK4 steps; the paper's law at 5e-6 s (RK4)
     or with CVODES when ``stiff``."""
-    paper = RunSpec("rbfsmeso", "cvodes", 1e-3) if stiff else RunSpec("rbfsmeso", "rk4", 1e-5)
+    paper = RunSpec("rbfsmeso", "cvodes", 1e-3) if stiff else RunSpec("rbfsmeso", "rk4", 5e-6)
     return [RunSpec("pid", "rk4", 1e-4), paper, RunSpec("rbfsmeso-corrected", "rk4", 1e-4)]
 
 

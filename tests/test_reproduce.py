@@ -42,10 +42,10 @@ def test_pid_lands_near_the_paper_and_the_corrected_law_beats_it(tmp_path):
 
 
 def test_paper_faithful_law_with_rk4_at_its_step(tmp_path):
-    """The paper's law at 1e-5 s (explicit RK4): at or below the paper in both scenarios, but the
-    maximum error still moves under step halving (discrete chattering of atan(K2 s2))."""
-    repro = reproduce(None, runs=[RunSpec("rbfsmeso", "rk4", 1e-5)], plots=False,
-                      scenarios=("low-speed",), duration=8.0)
+    """The paper's law at 5e-6 s (explicit RK4): at or below the paper, but the maximum error
+    still moves under step halving (discrete chattering of atan(K2 s2))."""
+    repro = reproduce(None, runs=[RunSpec("rbfsmeso", "rk4", 5e-6)], plots=False,
+                      scenarios=("low-speed",), duration=4.0)
     row = repro.rows[0]
     assert row["status"] == "ok"
     assert row["max_abs_error_m"] <= PAPER_FIGURES["max_abs_error_m"][("rbfsmeso", "low-speed")]

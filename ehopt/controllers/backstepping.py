@@ -73,8 +73,8 @@ class RBFSMESOGains(Record):
     eta1: float = quantity(3.0, "m/s^2", lo=0.0,
                            why="chosen: 20x the ESO error bound (eq. 24); sets the s1 bandwidth")
     """Switching gain of the s1 loop [m/s^2]."""
-    eta2: float = quantity(2.0e7, "N/s", lo=0.0,
-                           why="chosen: above the RBF errors |f2~| + |g~ u| (eq. 40), ~1e7 N/s")
+    eta2: float = quantity(3.5e7, "N/s", lo=0.0,
+                           why="chosen: eq. (40), eta2 pi/2 >= |eps_f| + |eps_g| u_max + |delta|")
     """Switching gain of the s2 loop [N/s]."""
     omega_e: float = quantity(2000.0, "rad/s", lo=0.0, lo_open=True,
                               why="chosen: ESO errors below the paper's 50/120/666 N")
@@ -93,8 +93,8 @@ class CorrectedGains(RBFSMESOGains):
     """Switching gain of the s2 loop [N/s]."""
     mu2: float = quantity(3000.0, "1/s", lo=0.0, why="chosen: s2 loop faster than the s1 loop")
     """Linear gain of the s2 loop [1/s]."""
-    rho_s2: float = quantity(1.0, "s^2/kg^2", lo=0.0, lo_open=True,
-                             why="paper's V1 + L2: unit weight on s2^2/2")
+    rho_s2: float = quantity(1e-13, "s^2/kg^2", lo=0.0, lo_open=True,
+                             why="makes s2^2 (N^2) commensurate with s1^2 (m^2/s^2) in V")
     """Weight of s2^2/2 in V = s1^2/2 + rho s2^2/2; the coupling term is -s1/(rho m) [s^2/kg^2]."""
 
 
@@ -189,7 +189,7 @@ class _RBFSMESOBase(Controller):
     """Shared construction; subclasses choose the variant and the adaptive-law signs."""
 
     gains_type = RBFSMESOGains
-    recommended_dt = 1e-5
+    recommended_dt = 5e-6
     corrected = False
     adaptation = "derived"
 

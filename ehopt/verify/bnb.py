@@ -1,0 +1,252 @@
+"""Sound branch-and-bound over boxes with interval arithmetic.
+
+Every box of the claim's domain ends in one of three ways: *proven* (the interval enclosure of the
+condition is < 0, or <= 0 for a bound claim), *excluded* (the enclosure of the neighbourhood
+expression is <= level: the box lies inside the region the claim leaves out), or *split* in two.
+Before a box is split, three of its points (centre and two opposite corners) are evaluated in
+ordinary floating point; a point that violates the claim ends the search as a counterexample. The
+search stops certified when no box is left, and undecided when the budget (boxes, seconds) runs
+out or boxes become too small to split; the remaining boxes are returned.
+
+Splitting uses the *smear* heuristic: the dimension with the largest ``width_i * max|dC/dz_i|``
+over the box (interval enclosure of the gradient). Inputs (and, for bound claims, all variables)
+in which the condition is monotone over a box are collapsed to the worst face first, which is
+exact: the supremum over the box is attained there.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from .interval import IntervalFunction
+
+__all__ = ["BnBOutcome", "branch_and_bound"]
+
+_MIN_REL_WIDTH = 1e-13
+
+
+@dataclass
+class BnBOutcome:
+    """What the branch-and-bound found.
+
+    Attributes
+    ----------
+    status : str
+        ``certified``, ``refuted`` or ``undecided``.
+    counterexample : ndarray or None
+        A violating point z (floating-point check).
+    processed, proven, excluded : int
+        Boxes evaluated, proven and excluded.
+    remaining_lo, remaining_hi : ndarray, shape (n, k)
+        Boxes left when undecided.
+    remaining_volume_fraction : float
+        Their volume relative to the whole domain (zero-width dimensions count as 1).
+    leaves : dict
+        A sample of finished boxes per outcome (``proven``, ``excluded``, ``open``) for plots.
+    wall_s : float
+        Seconds spent.
+    reason : str
+        Why it stopped.
+    """
+
+    status: str
+    counterexample: np.ndarray | None = None
+    processed: int = 0
+    proven: int = 0
+    excluded: int = 0
+    remaining_lo: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    remaining_hi: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    remaining_volume_fraction: float = 0.0
+    leaves: dict = field(default_factory=dict)
+    wall_s: float = 0.0
+    reason: str = ""
+    max_depth: int = 0
+
+
+class _LeafSample:
+    """Keeps at most ``cap`` boxes per kind (reservoir sampling), for the partition plot."""
+
+    def __init__(self, cap: int = 20000, seed: int = 0):
+        self.cap = cap
+        self.rng = np.random.default_rng(seed)
+        self.store: dict[str, list] = {"proven": [], "excluded": [], "open": []}
+        self.seen = {"proven": 0, "excluded": 0, "open": 0}
+
+    def add(self, kind: str, lo: np.ndarray, hi: np.ndarray) -> None:
+        for k in range(lo.shape[1]):
+            self.seen[kind] += 1
+            bucket = self.store[kind]
+            if len(bucket) < self.cap:
+                bucket.append((lo[:, k].copy(), hi[:, k].copy()))
+            else:
+                j = self.rng.integers(0, self.seen[kind])
+                if j < self.cap:
+                    bucket[j] = (lo[:, k].copy(), hi[:, k].copy())
+
+    def arrays(self) -> dict:
+        out = {}
+        for kind, boxes in self.store.items():
+            if boxes:
+                out[kind] = (np.array([b[0] for b in boxes]).T, np.array([b[1] for b in boxes]).T)
+        return out
+
+
+def branch_and_bound(problem, *, max_boxes: int = 2_000_000, max_seconds: float = 120.0,
+                     batch: int = 4096, progress=None) -> BnBOutcome:
+    """Prove or refute ``problem`` (a :class:`~ehopt.verify.claims.Problem`) by interval B&B.
+
+    Parameters
+    ----------
+    problem : Problem
+        The claim to check.
+    max_boxes, max_seconds : int, float
+        Budget; when exhausted the outcome is undecided.
+    batch : int
+        Boxes evaluated per vectorised interval call.
+    progress : callable, optional
+        Called as ``progress(processed, remaining_volume_fraction)`` after each batch.
+    """
+    start = time.perf_counter()
+    n = len(problem.names)
+    F = IntervalFunction(problem.check)
+    grad = ca.Function("grad", [problem.z], [ca.gradient(problem.condition, problem.z)])
+    Gi = IntervalFunction(grad)
+    point = problem.check.map(3 * batch, "serial")
+    lo0, hi0 = problem.lo.astype(float), problem.hi.astype(float)
+    width0 = hi0 - lo0
+    scale = np.where(width0 > 0, width0, 1.0)
+    collapsible = np.zeros(n, dtype=bool)
+    collapsible[problem.n_states:] = True  # inputs: the neighbourhood never depends on them
+    if not problem.strict:
+        collapsible[:] = True  # a bound claim has no neighbourhood: every variable may collapse
+    queue_lo, queue_hi, queue_depth = [lo0[:, None]], [hi0[:, None]], [np.zeros(1, dtype=int)]
+    stuck_lo, stuck_hi = [], []
+    out = BnBOutcome(status="undecided")
+    leaves = _LeafSample()
+    level = problem.level
+
+    def finish(status: str, reason: str, cex=None):
+        out.status, out.reason, out.counterexample = status, reason, cex
+        rest_lo, rest_hi = queue_lo + stuck_lo, queue_hi + stuck_hi
+        if rest_lo:
+            out.remaining_lo, out.remaining_hi = np.hstack(rest_lo), np.hstack(rest_hi)
+            rel = np.where(width0[:, None] > 0,
+                           (out.remaining_hi - out.remaining_lo) / scale[:, None], 1.0)
+            out.remaining_volume_fraction = float(np.sum(np.prod(rel, axis=0)))
+        else:
+            out.remaining_lo = out.remaining_hi = np.zeros((n, 0))
+        out.leaves = leaves.arrays()
+        out.wall_s = time.perf_counter() - start
+        return out
+
+    while queue_lo:
+        # last in, first out: depth first keeps the queue short and finds corners early
+        lo, hi, depth = queue_lo.pop(), queue_hi.pop(), queue_depth.pop()
+        if lo.shape[1] > batch:
+            queue_lo.append(lo[:, batch:])
+            queue_hi.append(hi[:, batch:])
+            queue_depth.append(depth[batch:])
+            lo, hi, depth = lo[:, :batch], hi[:, :batch], depth[:batch]
+        B = lo.shape[1]
+        out.processed += B
+        out.max_depth = max(out.max_depth, int(depth.max()))
+        (c_lo, n_lo), (c_hi, n_hi) = _pair(F([lo], [hi]))
+        excluded = (n_hi <= level) if problem.strict else np.zeros(B, dtype=bool)
+        proven = ~excluded & ((c_hi < 0) if problem.strict else (c_hi <= 0))
+        open_ = ~(excluded | proven)
+        out.excluded += int(excluded.sum())
+        out.proven += int(proven.sum())
+        leaves.add("excluded", lo[:, excluded], hi[:, excluded])
+        leaves.add("proven", lo[:, proven], hi[:, proven])
+        if open_.any():
+            lo, hi, depth = lo[:, open_], hi[:, open_], depth[open_]
+            cex = _counterexample(problem, point, lo, hi, batch)
+            if cex is not None:
+                queue_lo.append(lo)
+                queue_hi.append(hi)
+                queue_depth.append(depth)
+                return finish("refuted", "a point violates the claim in floating point", cex)
+            lo, hi, changed = _collapse(Gi, lo, hi, collapsible)
+            if changed.any():  # a face of the box: evaluate it again before splitting
+                queue_lo.append(lo[:, changed])
+                queue_hi.append(hi[:, changed])
+                queue_depth.append(depth[changed])
+                lo, hi, depth = lo[:, ~changed], hi[:, ~changed], depth[~changed]
+            lo1, hi1, lo2, hi2, tiny = _split(Gi, lo, hi, scale, width0)
+            if tiny.any():  # cannot be split further in floating point: give up on these
+                leaves.add("open", lo[:, tiny], hi[:, tiny])
+                stuck_lo.append(lo[:, tiny])
+                stuck_hi.append(hi[:, tiny])
+            keep = ~tiny
+            if keep.any():
+                queue_lo.append(np.hstack([lo1[:, keep], lo2[:, keep]]))
+                queue_hi.append(np.hstack([hi1[:, keep], hi2[:, keep]]))
+                queue_depth.append(np.concatenate([depth[keep] + 1, depth[keep] + 1]))
+        if progress is not None:
+            progress(out.processed, None)
+        if queue_lo and out.processed >= max_boxes:
+            return finish("undecided", f"budget of {max_boxes} boxes exhausted")
+        if queue_lo and time.perf_counter() - start > max_seconds:
+            return finish("undecided", f"budget of {max_seconds:g} s exhausted")
+    if stuck_lo:
+        k = sum(b.shape[1] for b in stuck_lo)
+        return finish("undecided", f"{k} boxes too small to split further in floating point")
+    return finish("certified", "every box proven or excluded")
+
+
+def _pair(result):
+    lo, hi = result
+    return (lo[0][0], lo[1][0]), (hi[0][0], hi[1][0])
+
+
+def _counterexample(problem, point_fn, lo, hi, batch):
+    """Centre and two corners of each open box, evaluated in floating point."""
+    pts = np.hstack([0.5 * (lo + hi), lo, hi])
+    m = pts.shape[1]
+    if m < 3 * batch:  # pad to the mapped size
+        pts = np.hstack([pts, np.repeat(pts[:, :1], 3 * batch - m, axis=1)])
+    cond, neigh = (np.asarray(v).ravel()[:m] for v in point_fn(pts))
+    bad = problem.violates(cond, neigh)
+    if not bad.any():
+        return None
+    k = int(np.argmax(np.where(bad, cond, -np.inf)))
+    return pts[:, k].copy()
+
+
+def _collapse(Gi, lo, hi, collapsible):
+    """Collapse variables in which the condition is monotone to the face where it is largest.
+
+    Returns the new bounds and which boxes changed (those must be evaluated again).
+    """
+    if not collapsible.any() or lo.shape[1] == 0:
+        return lo, hi, np.zeros(lo.shape[1], dtype=bool)
+    (g_lo,), (g_hi,) = Gi([lo], [hi])
+    inc = (g_lo >= 0) & collapsible[:, None] & (hi > lo)
+    dec = (g_hi <= 0) & collapsible[:, None] & (hi > lo) & ~inc
+    new_lo = np.where(inc, hi, lo)
+    new_hi = np.where(dec, lo, hi)
+    return new_lo, new_hi, (inc | dec).any(axis=0)
+
+
+def _split(Gi, lo, hi, scale, width0):
+    """Bisect each box along its smear-maximising dimension."""
+    (g_lo,), (g_hi,) = Gi([lo], [hi])
+    width = hi - lo
+    g = np.maximum(np.abs(g_lo), np.abs(g_hi))
+    smear = np.where(width > 0, width * np.where(np.isfinite(g), g, np.inf), -1.0)
+    rel = np.where(width0[:, None] > 0, width / scale[:, None], 0.0)
+    # fall back to the widest relative dimension where the smear says nothing useful
+    bad = ~np.isfinite(smear).all(axis=0) | (smear.max(axis=0) <= 0)
+    dim = np.where(bad, np.argmax(rel, axis=0), np.argmax(np.where(np.isfinite(smear), smear,
+                                                                   np.inf), axis=0))
+    cols = np.arange(lo.shape[1])
+    mid = 0.5 * (lo[dim, cols] + hi[dim, cols])
+    tiny = rel.max(axis=0) < _MIN_REL_WIDTH
+    lo1, hi1, lo2, hi2 = lo.copy(), hi.copy(), lo.copy(), hi.copy()
+    hi1[dim, cols] = mid
+    lo2[dim, cols] = mid
+    return lo1, hi1, lo2, hi2, tiny

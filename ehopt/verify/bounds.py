@@ -1,0 +1,46 @@
+"""From certified bounds on V1 to certified bounds on the tracking error e1.
+
+With ``s1 = c_e1 e1 + e2`` and ``e2 = e1' + k1 e1``, the error obeys ``e1' = -(c_e1 + k1) e1 + s1``:
+a first-order filter of s1. Once ``|s1| <= S`` for all later times, ``|e1|`` is ultimately bounded
+by ``S / (c_e1 + k1)`` (exponentially fast, at the rate ``c_e1 + k1``).
+
+A certified step-1 claim gives S:
+
+* ``bound`` claims, ``V1' <= -c V1 + d`` (eq. 24): ``V1`` ultimately below ``d / c`` (eq. 25),
+  so ``S = sqrt(2 d / c)``;
+* ``decrease`` claims with ``V1 = s1^2/2`` decreasing outside ``{V1 <= level}``:
+  ``S = sqrt(2 level)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["s1_bound", "e1_bound"]
+
+
+def s1_bound(result) -> float | None:
+    """Ultimate bound on |s1| [m/s] from a certified step-1 claim, or None."""
+    p = result.problem
+    if result.status != "certified" or p is None or p.system.kind != "step1":
+        return None
+    lyap = p.claim.table["lyapunov"].replace(" ", "")
+    if lyap not in ("0.5*s1^2", "s1^2/2", "0.5*s1**2"):
+        return None
+    if p.bound_rate is not None:
+        if p.bound_rate <= 0:
+            return None
+        return math.sqrt(2 * p.bound_offset / p.bound_rate)
+    neigh = p.claim.table.get("neighbourhood", p.claim.table["lyapunov"]).replace(" ", "")
+    if neigh != lyap:
+        return None
+    return math.sqrt(2 * p.level)
+
+
+def e1_bound(result) -> float | None:
+    """Ultimate bound on |e1| [m]: the s1 bound divided by c_e1 + k1 of the claim's gains."""
+    s = s1_bound(result)
+    if s is None:
+        return None
+    names = result.problem.system.names
+    return s / (names["c_e1"] + names["k1"])

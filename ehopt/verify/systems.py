@@ -1,0 +1,318 @@
+"""Dynamical systems that Lyapunov claims are checked on.
+
+``linear`` and ``expression`` systems are given entirely in the claim file. The controller systems
+``step1``, ``step2`` and ``combined`` are the RBFSMESO closed loop written in its error coordinates
+(s1, s2, e1 and the weight errors W~), with the quantities the controller cannot know (ESO error,
+RBF approximation errors, d2, the alpha-dot error, the applied input) as bounded inputs::
+
+    e1'  = s1 - (c_e1 + k1) e1
+    s1'  = -mu s1 - (2/pi) eta1 atan(K1 s1) + d1~ + e3/m,  e3 = s2 - d_e2 s1 - (d_e1 - d_e2 c_e1) e1
+    s2'  = W_f~' h - eps_f - (W_g~' h - eps_g) u - sw(s2) + d2 + delta      (paper: sw = eta2 atan(K2 s2))
+    W_f' = kappa_f s2 h,   W_g' = kappa_g s2 h u
+
+(``combined`` lumps ``w = -eps_f + eps_g u + d2 + delta``; the corrected law adds ``-mu2 s2``,
+uses ``(2/pi) eta2 atan(K2 s2)`` and the coupling ``-s1/(rho m)``.) These reduced forms are not
+taken on trust: every builder *checks* them against the controller's own CasADi expressions, the
+ones the simulator runs, at random physical states (time derivatives by automatic differentiation
+along the true plant), and identifies the adaptive-law coefficients kappa from the controller's
+code, so a sign error in the controller shows up in the claim. The result of each check is
+recorded in the certificate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ..controllers import get_controller
+from ..controllers.rbf import RBFLayout
+from ..errors import InputError
+from ..params import PlantParams
+from ..plant import design_f1, design_f2, design_g
+
+__all__ = ["System", "build_system", "SYSTEMS"]
+
+SYSTEMS = ("linear", "expression", "step1", "step2", "combined")
+_CHECK_POINTS = 40
+
+
+@dataclass(frozen=True)
+class System:
+    """States, bounded inputs and right-hand side ``x' = f(x, w)`` of a claim.
+
+    Attributes
+    ----------
+    kind : str
+        One of :data:`SYSTEMS`.
+    states, inputs : tuple of str
+        Names of the state and input variables.
+    x, w : casadi.SX
+        Their symbols (columns).
+    f : casadi.SX
+        Right-hand side.
+    names : dict
+        Everything a claim expression may refer to: state and input symbols, gains and plant
+        parameters (as numbers).
+    checks : dict
+        Outcome of the reduction checks against the controller's expressions.
+    """
+
+    kind: str
+    states: tuple[str, ...]
+    inputs: tuple[str, ...]
+    x: ca.SX
+    w: ca.SX
+    f: ca.SX
+    names: dict
+    checks: dict = field(default_factory=dict)
+
+
+def _syms(names) -> tuple[ca.SX, dict]:
+    elems = [ca.SX.sym(n) for n in names]
+    return (ca.vertcat(*elems) if elems else ca.SX(0, 1)), dict(zip(names, elems))
+
+
+def build_system(spec: dict) -> System:
+    """Build the system described by a claim's parsed tables.
+
+    Parameters
+    ----------
+    spec : dict
+        ``kind``, ``states`` (names in order), ``inputs`` (names), and per kind: ``matrix``
+        (linear), ``dynamics`` (expression), ``controller``, ``gains``, ``plant``, ``rbf``,
+        ``weights`` (controller systems).
+    """
+    kind = spec["kind"]
+    if kind not in SYSTEMS:
+        raise InputError("claim.system", kind, f"one of {', '.join(SYSTEMS)}")
+    if kind == "linear":
+        return _linear(spec)
+    if kind == "expression":
+        return _expression(spec)
+    return _controller_system(spec)
+
+
+def _linear(spec: dict) -> System:
+    from .expr import parse_expression  # noqa: F401  (names only)
+
+    states = tuple(spec["states"])
+    A = np.asarray(spec.get("matrix"), dtype=float)
+    n = len(states)
+    if A.shape != (n, n) or not np.all(np.isfinite(A)):
+        raise InputError("claim.matrix", spec.get("matrix"), f"a finite {n}x{n} matrix A "
+                         f"(one row per state: {', '.join(states)})")
+    x, xs = _syms(states)
+    w, ws = _syms(spec.get("inputs", ()))
+    f = ca.mtimes(ca.DM(A), x)
+    if w.numel():
+        B = np.asarray(spec.get("input_matrix", np.zeros((n, w.numel()))), dtype=float)
+        if B.shape != (n, w.numel()):
+            raise InputError("claim.input_matrix", spec.get("input_matrix"),
+                             f"a {n}x{w.numel()} matrix")
+        f = f + ca.mtimes(ca.DM(B), w)
+    return System("linear", states, tuple(spec.get("inputs", ())), x, w, f, {**xs, **ws})
+
+
+def _expression(spec: dict) -> System:
+    from .expr import parse_expression
+
+    dyn = spec.get("dynamics") or {}
+    states = tuple(spec["states"])
+    if set(dyn) != set(states):
+        raise InputError("claim.dynamics", sorted(dyn), f"one expression per state: "
+                         f"{', '.join(states)}")
+    x, xs = _syms(states)
+    w, ws = _syms(spec.get("inputs", ()))
+    names = {**xs, **ws, **spec.get("constants", {})}
+    f = ca.vertcat(*[parse_expression(dyn[s], names, field=f"dynamics.{s}") for s in states])
+    return System("expression", states, tuple(spec.get("inputs", ())), x, w, f, names)
+
+
+# -- controller systems --------------------------------------------------------------------------
+def _controller_system(spec: dict) -> System:
+    from ..derive import derive
+
+    name = spec.get("controller", "rbfsmeso")
+    ctrl = get_controller(name)
+    if "rbf" in spec:
+        ctrl = type(ctrl)(layout=RBFLayout.from_dict(spec["rbf"]))
+    if not hasattr(ctrl, "layout"):
+        raise InputError("claim.controller", name, "an RBFSMESO controller (rbfsmeso, "
+                         "rbfsmeso-corrected, rbfsmeso-printed)")
+    gains = ctrl.gains_type.from_dict(spec.get("gains", {}), defaults=ctrl.default_gains())
+    plant = PlantParams.from_dict(spec.get("plant", {}))
+    G, P = gains.to_dict(), plant.to_dict()
+    corrected = bool(getattr(ctrl, "corrected", False))
+    d = derive(ctrl)
+    kappa_f, kappa_g, kappa_check = _adaptive_coefficients(d, G, P)
+    kind = spec["kind"]
+    m = P["mass"]
+
+    def switching(s2, g=G):
+        if corrected:
+            return g["mu2"] * s2 + (2 / math.pi) * g["eta2"] * ca.atan(g["K2"] * s2)
+        return g["eta2"] * ca.atan(g["K2"] * s2)
+
+    def s1_rate(e1, s1, s2, d1t, g=G, mass=m):
+        e3 = s2 - g["d_e2"] * s1 - (g["d_e1"] - g["d_e2"] * g["c_e1"]) * e1
+        return -g["mu"] * s1 - (2 / math.pi) * g["eta1"] * ca.atan(g["K1"] * s1) + d1t + e3 / mass
+
+    n_nodes = ctrl.layout.size
+    if kind == "step1":
+        states, inputs = ("s1",), ("d1_tilde", "e3")
+        x, xs = _syms(states)
+        w, ws = _syms(inputs)
+        s1 = xs["s1"]
+        f = -G["mu"] * s1 - (2 / math.pi) * G["eta1"] * ca.atan(G["K1"] * s1) + ws["d1_tilde"] \
+            + ws["e3"] / m
+    elif kind == "combined":
+        states, inputs = ("e1", "s1", "s2"), ("d1_tilde", "w")
+        x, xs = _syms(states)
+        w, ws = _syms(inputs)
+        e1, s1, s2 = xs["e1"], xs["s1"], xs["s2"]
+        s2_rate = -switching(s2) + ws["w"]
+        if corrected:
+            s2_rate -= s1 / (G["rho_s2"] * m)
+        f = ca.vertcat(s1 - (G["c_e1"] + G["k1"]) * e1, s1_rate(e1, s1, s2, ws["d1_tilde"]),
+                       s2_rate)
+    else:  # step2
+        wf = [f"wf_tilde_{j}" for j in range(n_nodes)]
+        wg = [f"wg_tilde_{j}" for j in range(n_nodes)]
+        hs = [f"h_{j}" for j in range(n_nodes)]
+        states = ("s2", *wf, *wg)
+        inputs = ("eps_f", "eps_g", "u", "d2", "delta", *hs)
+        x, xs = _syms(states)
+        w, ws = _syms(inputs)
+        s2, u = xs["s2"], ws["u"]
+        h = ca.vertcat(*[ws[n] for n in hs])
+        wft = ca.vertcat(*[xs[n] for n in wf])
+        wgt = ca.vertcat(*[xs[n] for n in wg])
+        s2_rate = ca.dot(wft, h) - ws["eps_f"] - (ca.dot(wgt, h) - ws["eps_g"]) * u \
+            - switching(s2) + ws["d2"] + ws["delta"]
+        f = ca.vertcat(s2_rate, kappa_f * s2 * h, kappa_g * s2 * h * u)
+    checks = {"adaptive_law": kappa_check}
+    if kind in ("step1", "combined"):
+        checks["error_dynamics"] = _check_error_dynamics(d, G, P, s1_rate, switching, corrected,
+                                                         kind)
+    names = {**xs, **ws, **G, **{k: v for k, v in P.items()}}
+    return System(kind, states, inputs, x, w, f, names, checks)
+
+
+def _sample_physical(rng, d, P: dict, G: dict, n_xc: int) -> dict:
+    """Random physical states, reference values and controller states, keyed by symbol name."""
+    pm = 0.5 * (P["supply_pressure"] + P["return_pressure"])
+    vals = {"y": rng.uniform(-0.012, 0.012), "v": rng.uniform(-0.08, 0.08),
+            "p1": pm + rng.uniform(-6e6, 6e6), "p2": pm + rng.uniform(-6e6, 6e6),
+            "t": rng.uniform(0, 20), "x1d": rng.uniform(-0.015, 0.015),
+            "x1d_1": rng.uniform(-0.09, 0.09), "x1d_2": rng.uniform(-0.6, 0.6),
+            "x1d_3": rng.uniform(-4, 4), "x1d_4": rng.uniform(-25, 25),
+            "x1_hat": rng.uniform(-0.012, 0.012), "x2_hat": rng.uniform(-0.08, 0.08),
+            "d1_hat": rng.uniform(-60, 60), "u_applied": rng.uniform(-5, 5)}
+    for k in range(d.law.state.numel()):
+        name = d.law.state[k].name()
+        if name.startswith("w_"):
+            vals[name] = rng.normal() * 1e6 + (2e6 if name.startswith("w_g") else 0.0)
+    for k, v in P.items():
+        vals[f"nominal.{k}"] = v
+    for k, v in G.items():
+        vals[f"gains.{k}"] = v
+    return vals
+
+
+def _evaluate(exprs: list, vals: dict) -> list[float]:
+    syms = ca.symvar(ca.vertcat(*[ca.SX(e) for e in exprs]))
+    f = ca.Function("check", syms, [ca.SX(e) for e in exprs])
+    missing = [s.name() for s in syms if s.name() not in vals]
+    if missing:
+        raise RuntimeError(f"reduction check has no value for {missing}")
+    out = f(*[vals[s.name()] for s in syms])
+    out = out if isinstance(out, (list, tuple)) else [out]
+    return [float(o) for o in out]
+
+
+def _adaptive_coefficients(d, G: dict, P: dict):
+    """Identify kappa_f, kappa_g in W_f' = kappa_f s2 h and W_g' = kappa_g s2 h u from the code."""
+    T = d.law.terms
+    rng = np.random.default_rng(20261214)
+    ratios_f, ratios_g = [], []
+    for _ in range(_CHECK_POINTS):
+        vals = _sample_physical(rng, d, P, G, d.law.state.numel())
+        vals["w_g_0"] = abs(vals.get("w_g_0", 1.0)) + 1.0  # inside the projection set
+        out = _evaluate([T["w_f2_dot"][0], T["w_g_dot_raw"][0], T["s2"], T["h"][0]], vals)
+        wf_dot, wg_dot, s2, h0 = out
+        ratios_f.append(wf_dot / (s2 * h0))
+        ratios_g.append(wg_dot / (s2 * h0 * vals["u_applied"]))
+    kf, kg = float(np.median(ratios_f)), float(np.median(ratios_g))
+    spread = max(float(np.max(np.abs(np.array(ratios_f) - kf))) / abs(kf),
+                 float(np.max(np.abs(np.array(ratios_g) - kg))) / abs(kg))
+    if spread > 1e-9:
+        raise InputError("claim.controller", d.controller.name,
+                         "an adaptive law of the form W' = kappa s2 h (u) (structure not found)")
+    return kf, kg, {"kappa_f": kf, "kappa_g": kg, "points": _CHECK_POINTS,
+                    "max_relative_spread": spread,
+                    "derived_signs": bool(kf < 0 < kg)}
+
+
+def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
+    """Compare the reduced e1', s1', s2' with the controller's expressions along the true plant.
+
+    The true plant is the design model: x2' = x3/m - f1 + d1 and x3' = g(u, x) u - f2 + d2 with
+    the nominal parameters; d1, d2 are random; the valve input is the unsaturated law. The lumped input of ``combined`` is evaluated from
+    its definition ``w = (f2_hat - f2) - (g_hat - g) u + d2 + (d_e2 - d alpha/d x2) d1~``.
+    """
+    T = d.law.terms
+    x = d.inputs["x"]
+    N = dict(zip(PlantParams.names(), ca.vertsplit(d.inputs["nominal"])))
+    Gs = dict(zip(d.controller.gains_type.names(), ca.vertsplit(d.inputs["gains"])))
+    r = ca.vertsplit(d.inputs["reference"])
+    d1, d2 = ca.SX.sym("d1_true"), ca.SX.sym("d2_true")
+    u = d.law.u  # unsaturated: the reduced form assumes g_hat u equals the law's bracket
+    x3 = T["x3"]
+    x2_dot = x3 / N["mass"] - design_f1(x[1], N) + d1
+    g_true = design_g(u, x[0], x[2], x[3], N)
+    f2_true = design_f2(x[0], x[1], x3, N)
+    x3_dot = g_true * u - f2_true + d2
+    A = N["area"]
+    p_dot = x3_dot / A  # only p1 - p2 matters for every term checked here
+    eso, eso_dot = T["eso_state"], ca.substitute(T["eso_dot"], d.inputs["u_applied"], u)
+    deps = ca.vertcat(x[0], x[1], x[2], x[3], eso, *r[:4])
+    rates = ca.vertcat(x[1], x2_dot, p_dot / 2, -p_dot / 2, eso_dot, *r[1:5])
+
+    def rate(e):
+        return ca.jtimes(ca.substitute(e, d.inputs["u_applied"], u), deps, rates)
+
+    e1, s1, s2 = T["e1"], T["s1"], T["s2"]
+    d1t = d1 - T["d1_hat"]
+    # reduced forms in the *symbolic* gains and mass, so they are also checked at random gains,
+    # where every term (even one negligible at the claim's gains) changes the result
+    reduced = [s1 - (Gs["c_e1"] + Gs["k1"]) * e1, s1_rate(e1, s1, s2, d1t, Gs, N["mass"])]
+    full = [rate(e1), rate(s1)]
+    if kind == "combined":
+        w_lumped = (T["f2_hat"] - f2_true) - (T["g_hat"] - g_true) * u + d2 \
+            + (Gs["d_e2"] - T["alpha_gradient_x2"]) * d1t
+        red2 = -switching(s2, Gs) + w_lumped
+        if corrected:
+            red2 -= s1 / (Gs["rho_s2"] * N["mass"])
+        reduced.append(ca.substitute(red2, d.inputs["u_applied"], u))
+        full.append(rate(s2))
+    rng = np.random.default_rng(42)
+    worst = 0.0
+    for k in range(2 * _CHECK_POINTS):
+        gains = G if k < _CHECK_POINTS else {
+            name: value * 10 ** (rng.uniform(-14, 0) if name == "rho_s2" else rng.uniform(-2, 2))
+            for name, value in G.items()}
+        vals = _sample_physical(rng, d, P, gains, d.law.state.numel())
+        vals.update({"d1_true": rng.uniform(-60, 60), "d2_true": rng.uniform(-1e6, 1e6)})
+        a = _evaluate(full, vals)
+        b = _evaluate(reduced, vals)
+        for fa, fb in zip(a, b):
+            scale = max(abs(fa), abs(fb), 1e-300)
+            worst = max(worst, abs(fa - fb) / scale)
+    if worst > 1e-9:
+        raise InputError("claim.system", kind, "error dynamics that match the controller "
+                         f"(largest relative mismatch {worst:.3g})")
+    return {"points": 2 * _CHECK_POINTS, "random_gains": True, "max_relative_mismatch": worst,
+            "checked": ["e1'", "s1'"] + (["s2'"] if kind == "combined" else [])}

@@ -1,0 +1,307 @@
+"""Write the Lyapunov claims of ``proofs/`` with every input bound computed, not typed in.
+
+The claims check the paper's stability argument (eq. 20-25 and 37-40) on the RBFSMESO closed loop
+in error coordinates. Their uncertain inputs are bounded as follows:
+
+* ESO error ``d1~``: ``|d1~| <= (3/omega_e) sup|d1'|`` (:func:`ehopt.observer.error_bound`: the
+  ESO's error filter has a positive impulse response with L1 norm 3/omega_e), per scenario.
+* RBF approximation errors ``eps_f``, ``eps_g`` of the paper-faithful law: the largest difference
+  between the initial networks and the nominal f2 and g (both valve directions) on a 21^3 grid
+  of the networks' operating box, plus 5 %.
+* alpha-dot error ``delta = (d_e2 - d alpha/d x2) d1~``: ``|d alpha/d x2|`` is bounded term by
+  term (``m (c_e1 + k1 + mu) + (2/pi) eta1 m K1 + B + A_f / v_f``).
+* ``e3`` of the step-1 claims and the weight residuals of the corrected law: from simulations of
+  the corrected law on each scenario, times 1.5 (an assumption, stated in the claim).
+
+Usage::
+
+    python studies/generate_claims.py --out proofs [--check]
+
+``--check`` compares with the files already in ``--out`` and fails if they differ (the tests run
+it so the committed claims never drift from the code).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ehopt import PlantParams, Simulator, load_scenario
+from ehopt.controllers import CorrectedGains, RBFSMESOGains
+from ehopt.controllers.rbf import (RBFBasis, RBFLayout, _fit_states, initial_weights,
+                                   nominal_g_reference)
+from ehopt.observer import error_bound
+from ehopt.plant import build_plant
+from ehopt.records import atomic_write_text
+
+SCENARIOS = ("low-speed", "high-speed")
+
+
+def up(x: float, digits: int = 3) -> float:
+    """Round up to ``digits`` significant digits (bounds must not shrink)."""
+    if x == 0:
+        return 0.0
+    e = math.floor(math.log10(abs(x))) - digits + 1
+    return math.ceil(x / 10**e) * 10**e
+
+
+def rbf_errors(layout: RBFLayout, plant: PlantParams) -> tuple[float, float]:
+    """Largest |f2_hat - f2| and |g_hat - g| of the initial networks on a fine grid."""
+    model = build_plant()
+    basis = RBFBasis.from_layout(layout)
+    wf, wg = initial_weights(layout, plant)
+    X = _fit_states(layout.replace(fit_points=21))
+    n, p = len(X), plant.to_vector()
+    y, v, x3 = X.T
+    pm = 0.5 * (plant.supply_pressure + plant.return_pressure)
+    p1, p2 = pm + 0.5 * x3 / plant.area, pm - 0.5 * x3 / plant.area
+    f2 = np.asarray(model.f2.map(n)(y, v, x3, p)).ravel()
+    H = basis.numeric(X)
+    g_hat = layout.g_floor_fraction * nominal_g_reference(plant.to_dict()) + H @ np.maximum(wg, 0)
+    eg = 0.0
+    for sign in (1.0, -1.0):
+        g = np.asarray(model.g.map(n)(sign * np.ones(n), y, p1, p2, p)).ravel()
+        eg = max(eg, float(np.max(np.abs(g_hat - g))))
+    return float(np.max(np.abs(H @ wf - f2))), eg
+
+
+def alpha_gradient_bound(G, plant: PlantParams) -> float:
+    """Upper bound of |d alpha / d x2| over all states [N s/m]."""
+    m = plant.mass
+    return (m * (G.c_e1 + G.k1 + G.mu) + (2 / math.pi) * G.eta1 * m * G.K1
+            + plant.viscous_damping + plant.friction_amplitude / plant.friction_velocity)
+
+
+def s1_radius(G, plant: PlantParams, rhs: float) -> float:
+    """r with mu r + (2/pi) eta1 atan(K1 r) = rhs (bisection)."""
+    lo, hi = 0.0, 1.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if G.mu * mid + (2 / math.pi) * G.eta1 * math.atan(G.K1 * mid) < rhs:
+            lo = mid
+        else:
+            hi = mid
+    return hi
+
+
+def simulated(controller: str, name: str) -> dict:
+    sim = Simulator(controller, dt=1e-4)
+    res = sim.run(PlantParams(), sim.loop.controller.default_gains(), load_scenario(name))
+    model = build_plant()
+    n = len(res.t)
+    g = np.asarray(model.g.map(n)(res["u"], res["y"], res["p1"], res["p2"],
+                                  PlantParams().to_vector())).ravel()
+    return {"e3": float(np.max(np.abs(res["e3"]))),
+            "f2_residual": float(np.max(np.abs(res["f2_hat"] - res["f2"]))),
+            "g_residual": float(np.max(np.abs(res["g_hat"] - g))),
+            "u": float(np.max(np.abs(res["u"])))}
+
+
+def _fmt(v: float) -> str:
+    return repr(float(v))
+
+
+def claims() -> dict[str, str]:
+    plant = PlantParams()
+    G = RBFSMESOGains()
+    C = CorrectedGains()
+    m = plant.mass
+    D = {s: up(error_bound(G.omega_e, load_scenario(s), m)) for s in SCENARIOS}
+    D_all = max(D.values())
+    eps_f, eps_g = (up(1.05 * e) for e in rbf_errors(RBFLayout(), plant))
+    dadx2 = alpha_gradient_bound(G, plant)
+    delta = up((G.d_e2 + dadx2) * D_all)
+    u_max = plant.input_limit
+    w_paper = up(eps_f + eps_g * u_max + delta)
+    sims = {s: simulated("rbfsmeso-corrected", s) for s in SCENARIOS}
+    out = {}
+    head = "# Generated by studies/generate_claims.py; edit that script, not this file.\n"
+
+    out["step1-paper-eq25"] = head + f"""# Claim (a): the step-1 argument of eq. (22)-(25) as the paper makes it (e3 = 0, eq. 21).
+# |d1~| <= {D_all} m/s^2 is the ESO error bound (3/omega_e) sup|d1'| of the high-speed scenario
+# (the larger of the two); eq. (24) needs it below eta1 = {G.eta1} m/s^2.
+[claim]
+description = "Step 1, eq. (22)-(25): V1' <= -2 mu V1 + 2 eta1/(pi K1) (e3 = 0, as in eq. 21)"
+system = "step1"
+controller = "rbfsmeso"
+lyapunov = "0.5*s1^2"
+condition = "bound"
+rate = "2*mu"
+offset = "2*eta1/(pi*K1)"
+expect = "certified"
+
+[states]
+s1 = [-1.0, 1.0]
+
+[inputs]
+d1_tilde = [{-D_all}, {D_all}]
+e3 = [0.0, 0.0]
+"""
+    for s in SCENARIOS:
+        E = up(1.5 * sims[s]["e3"], 2)
+        r = s1_radius(G, plant, D[s] + E / m)
+        level = up(0.5 * (1.1 * r) ** 2)
+        out[f"step1-{s}"] = head + f"""# Claim (a'), {s}: V1 = s1^2/2 decreases outside |s1| <= {up(math.sqrt(2 * level))} m/s, with the
+# e3/m coupling the paper drops. |d1~| <= {D[s]} m/s^2 (ESO error bound of this scenario);
+# |e3| <= {E} N is 1.5 x the largest |e3| of the corrected law's simulation ({sims[s]['e3']:.4g} N):
+# an assumption. r solves mu r + (2/pi) eta1 atan(K1 r) = |d1~| + |e3|/m; the level is (1.1 r)^2/2.
+[claim]
+description = "Step 1 with the e3/m coupling, {s}: ultimate bound on s1 (and e1)"
+system = "step1"
+controller = "rbfsmeso-corrected"
+lyapunov = "0.5*s1^2"
+condition = "decrease"
+level = {_fmt(level)}
+expect = "certified"
+
+[states]
+s1 = [-1.0, 1.0]
+
+[inputs]
+d1_tilde = [{-D[s]}, {D[s]}]
+e3 = [{-E}, {E}]
+"""
+    r2 = math.tan(min(1.05 * w_paper / G.eta2, 1.5)) / G.K2
+    level2 = up(0.5 * r2**2)
+    step2 = f"""[states]
+s2 = [-10000.0, 10000.0]
+
+[inputs]
+eps_f = [{-eps_f}, {eps_f}]
+eps_g = [{-eps_g}, {eps_g}]
+u = [{-u_max}, {u_max}]
+d2 = [0.0, 0.0]
+delta = [{-delta}, {delta}]
+""" + "".join(f"h_{j} = [0.0, 1.0]\n" for j in range(RBFLayout().size))
+    vw = " + ".join([f"wf_tilde_{j}^2/(2*gamma_f2)" for j in range(RBFLayout().size)]
+                    + [f"wg_tilde_{j}^2/(2*gamma_g)" for j in range(RBFLayout().size)])
+    common2 = f"""lyapunov = "0.5*s2^2 + {vw}"
+condition = "decrease"
+neighbourhood = "0.5*s2^2"
+level = {_fmt(level2)}
+eliminate = ["wf_tilde_*", "wg_tilde_*"]
+"""
+    out["step2-derived"] = head + f"""# Claim (b): step 2, eq. (37)-(40), with the adaptive laws derived from L2. The weight errors
+# cancel from L2' (checked, then eliminated); what remains must be dominated by eta2 atan(K2 s2):
+# |eps_f| <= {eps_f} N/s, |eps_g| <= {eps_g} N/(s V) (initial networks vs the nominal model on a
+# 21^3 grid, +5 %), |u| <= {u_max} V, d2 = 0, |delta| <= {delta} N/s (alpha-dot error bound).
+# eta2 pi/2 = {G.eta2 * math.pi / 2:.4g} > |eps_f| + |eps_g| u_max + |delta| = {w_paper:.4g} N/s.
+[claim]
+description = "Step 2, eq. (37)-(40), derived adaptive laws: L2 decreases outside a thin s2 layer"
+system = "step2"
+controller = "rbfsmeso"
+{common2}expect = "certified"
+
+""" + step2
+    out["step2-printed-signs"] = head + f"""# The same claim with the adaptive-law signs printed in eq. (39): the weight terms of L2' do not
+# cancel, so no bound on the inputs can save it.
+[claim]
+description = "Step 2 with the printed signs of eq. (39): weight terms remain in L2'"
+system = "step2"
+controller = "rbfsmeso-printed"
+{common2}expect = "refuted"
+
+""" + step2
+    level_c = up(G.eta1 / (math.pi * G.K1 * G.mu) + 0.5 * r2**2)
+    out["combined-paper"] = head + f"""# Claim (c): V1 + L2 (eq. 20 + 37) for the paper's law, with the e3/m coupling its eq. (21) drops,
+# e3 = s2 - d_e2 s1 - (d_e1 - d_e2 c_e1) e1. Inputs as in claims (a) and (b); w lumps
+# -eps_f + eps_g u + d2 + delta, |w| <= {w_paper} N/s. The neighbourhood is the one the paper
+# intends: its eq. (25) bound on V1 plus the s2 layer of claim (b).
+[claim]
+description = "Paper's law, V1 + L2 with the e3/m coupling: decrease outside the eq. (25) set"
+system = "combined"
+controller = "rbfsmeso"
+lyapunov = "0.5*s1^2 + 0.5*s2^2"
+condition = "decrease"
+level = {_fmt(level_c)}
+expect = "refuted"
+
+[states]
+e1 = [-0.02, 0.02]
+s1 = [-0.5, 0.5]
+s2 = [-10000.0, 10000.0]
+
+[inputs]
+d1_tilde = [{-D_all}, {D_all}]
+w = [{-w_paper}, {w_paper}]
+"""
+    dadx2_c = alpha_gradient_bound(C, plant)
+    w_corr = up((C.d_e2 + dadx2_c) * D_all
+                + 1.5 * max(v["f2_residual"] + v["g_residual"] * u_max for v in sims.values()))
+    q = (C.d_e1 - C.d_e2 * C.c_e1) / m
+    out["combined-corrected"] = head + f"""# Claim (d): the corrected law. V = q e1^2/2 + s1^2/2 + rho s2^2/2 with q = (d_e1 - d_e2 c_e1)/m
+# = {q:.6g} 1/kg cancels the e1 part of the e3/m coupling, the law's -s1/(rho m) cancels the s2
+# part, and rho = {C.rho_s2:g} s^2/kg^2 makes s2^2 commensurate with s1^2. |w| <= {w_corr} N/s: the
+# alpha-dot error bound plus 1.5 x the networks' simulated residuals (the nominal model is exact).
+[claim]
+description = "Corrected law, weighted V with the coupling cancelled: decrease outside a small set"
+system = "combined"
+controller = "rbfsmeso-corrected"
+lyapunov = "0.5*(d_e1 - d_e2*c_e1)/mass*e1^2 + 0.5*s1^2 + 0.5*rho_s2*s2^2"
+condition = "decrease"
+level = LEVEL_D
+expect = "certified"
+
+[states]
+e1 = [-0.02, 0.02]
+s1 = [-0.5, 0.5]
+s2 = [-100000.0, 100000.0]
+
+[inputs]
+d1_tilde = [{-D_all}, {D_all}]
+w = [{-w_corr}, {w_corr}]
+"""
+    out["combined-corrected"] = out["combined-corrected"].replace(
+        "LEVEL_D", _fmt(_corrected_level(C, plant, D_all, w_corr)))
+    return out
+
+
+def _corrected_level(C, plant, D, W) -> float:
+    """A level for claim (d): twice the largest V where V' >= 0 for the worst inputs (sampled).
+
+    V' <= -q lam e1^2 - (mu + d_e2/m) s1^2 - (2/pi) eta1 |s1| atan(K1 |s1|) + D |s1|
+          - rho |s2| sw(|s2|) + rho W |s2|, whose terms separate: the largest V on the set where
+    the bound is >= 0 is found on a grid of (|s1|, |s2|), with e1 at its largest admissible value.
+    """
+    m = plant.mass
+    q = (C.d_e1 - C.d_e2 * C.c_e1) / m
+    lam = C.c_e1 + C.k1
+    s1 = np.geomspace(1e-9, 0.5, 4000)
+    s2 = np.geomspace(1e-6, 1e5, 4000)
+    g1 = -(C.mu + C.d_e2 / m) * s1**2 - (2 / math.pi) * C.eta1 * s1 * np.arctan(C.K1 * s1) + D * s1
+    sw = C.mu2 * s2 + (2 / math.pi) * C.eta2 * np.arctan(C.K2 * s2)
+    g2 = C.rho_s2 * s2 * (W - sw)
+    pos1, pos2 = g1.max(), g2.max()
+    # V' >= 0 needs q lam e1^2 <= g1 + g2; bound each part of V on that set
+    v_e1 = 0.5 * q * (max(pos1, 0) + max(pos2, 0)) / (q * lam)
+    s1_max = s1[g1 + max(pos2, 0) >= 0].max(initial=0.0)
+    s2_max = s2[g2 + max(pos1, 0) >= 0].max(initial=0.0)
+    return up(2 * (v_e1 + 0.5 * s1_max**2 + 0.5 * C.rho_s2 * s2_max**2))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("proofs"))
+    ap.add_argument("--check", action="store_true", help="compare instead of writing")
+    args = ap.parse_args(argv)
+    differ = []
+    for name, text in claims().items():
+        path = args.out / f"{name}.toml"
+        if args.check:
+            if not path.exists() or path.read_text() != text:
+                differ.append(str(path))
+        else:
+            atomic_write_text(path, text)
+            print(path)
+    if differ:
+        print("claims differ from the generator: " + ", ".join(differ), file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
