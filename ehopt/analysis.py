@@ -24,8 +24,13 @@ __all__ = ["FrozenSpectrum", "frozen_spectrum", "jacobian_function"]
 def jacobian_function(loop: ClosedLoop) -> ca.Function:
     """``J(x, t, p) = d rhs / d x`` of the closed loop."""
     s = loop.symbols
-    return ca.Function("jac_rhs", [s["x"], s["t"], s["p"]], [ca.jacobian(s["xdot"], s["x"])],
-                       ["x", "t", "p"], ["J"])
+    return ca.Function(
+        "jac_rhs",
+        [s["x"], s["t"], s["p"]],
+        [ca.jacobian(s["xdot"], s["x"])],
+        ["x", "t", "p"],
+        ["J"],
+    )
 
 
 @dataclass(frozen=True)
@@ -58,8 +63,9 @@ class FrozenSpectrum:
         return float(np.mean(self.hydraulic.real > 0))
 
 
-def frozen_spectrum(loop: ClosedLoop, result: SimulationResult, p: np.ndarray,
-                    every: int = 1) -> FrozenSpectrum:
+def frozen_spectrum(
+    loop: ClosedLoop, result: SimulationResult, p: np.ndarray, every: int = 1
+) -> FrozenSpectrum:
     """Eigenvalues of the closed-loop Jacobian at the recorded samples of ``result``.
 
     Parameters

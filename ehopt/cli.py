@@ -50,11 +50,16 @@ def _controller_and_gains(name: str, gains_file: str | None):
     allowed = {"gains", "rbf"} if hasattr(controller, "layout") else {"gains"}
     for key in data:
         if key not in allowed:
-            raise InputError(f"{gains_file}: {key}", data[key],
-                             f"only the tables {', '.join(f'[{a}]' for a in sorted(allowed))}")
+            raise InputError(
+                f"{gains_file}: {key}",
+                data[key],
+                f"only the tables {', '.join(f'[{a}]' for a in sorted(allowed))}",
+            )
     if "rbf" in data:
         controller = type(controller)(layout=RBFLayout.from_dict(data["rbf"]))
-    gains = controller.gains_type.from_dict(data.get("gains", {}), defaults=controller.default_gains())
+    gains = controller.gains_type.from_dict(
+        data.get("gains", {}), defaults=controller.default_gains()
+    )
     return controller, gains
 
 
@@ -64,15 +69,26 @@ def _simulate_args(sub) -> None:
     from .scenarios import scenario_names
 
     p = sub.add_parser("simulate", help="simulate one scenario with one controller")
-    p.add_argument("--scenario", default="low-speed",
-                   help=f"{' | '.join(scenario_names())} or a scenario .toml file")
+    p.add_argument(
+        "--scenario",
+        default="low-speed",
+        help=f"{' | '.join(scenario_names())} or a scenario .toml file",
+    )
     p.add_argument("--controller", default="pid", help=" | ".join(controller_names()))
     p.add_argument("--params", metavar="FILE", help="plant parameters, TOML with a [plant] table")
     p.add_argument("--gains", metavar="FILE", help="controller gains, TOML with a [gains] table")
-    p.add_argument("--duration", type=float, metavar="S", help="simulated time [s] (default: the "
-                   "scenario's, 20 s)")
-    p.add_argument("--dt", type=float, metavar="S", help="integration step [s] (default: the "
-                   "controller's recommended step)")
+    p.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        help="simulated time [s] (default: the scenario's, 20 s)",
+    )
+    p.add_argument(
+        "--dt",
+        type=float,
+        metavar="S",
+        help="integration step [s] (default: the controller's recommended step)",
+    )
     p.add_argument("--method", default="rk4", help=" | ".join(method_names()))
     p.add_argument("--out", metavar="DIR", type=Path, help="write trajectory (.npz, .csv) and plot")
     p.add_argument("--json", action="store_true", help="print one JSON object with the results")
@@ -121,12 +137,14 @@ def _cmd_simulate(args) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"{controller.name} / {scenario.name}: max |e| = "
-              f"{1e3 * result.metrics['max_abs_error_m']:.4g} mm, rms e = "
-              f"{1e3 * result.metrics['rms_error_m']:.4g} mm, max |u| = "
-              f"{result.metrics['max_abs_u']:.3g} V ({result.info['steps']} steps of "
-              f"{result.info['dt']:g} s in {result.info['wall_s']:.3g} s, compile "
-              f"{result.info['compile_s']:.3g} s)")
+        print(
+            f"{controller.name} / {scenario.name}: max |e| = "
+            f"{1e3 * result.metrics['max_abs_error_m']:.4g} mm, rms e = "
+            f"{1e3 * result.metrics['rms_error_m']:.4g} mm, max |u| = "
+            f"{result.metrics['max_abs_u']:.3g} V ({result.info['steps']} steps of "
+            f"{result.info['dt']:g} s in {result.info['wall_s']:.3g} s, compile "
+            f"{result.info['compile_s']:.3g} s)"
+        )
     if not result.ok:
         print(f"ehopt simulate: {result.message}", file=sys.stderr)
         return 1
@@ -158,15 +176,23 @@ def _cmd_derive(args) -> int:
     return 0
 
 
-def _reproduce_args(sub) -> None:
-    p = sub.add_parser("reproduce", help="reproduce the paper's results (table and Figs. 5-10)")
+def _add_out(p) -> None:
     p.add_argument("--out", metavar="DIR", type=Path, default=Path("results"),
                    help="output folder (default: results)")
+
+
+def _add_duration(p, what: str) -> None:
+    p.add_argument("--duration", type=float, metavar="S",
+                   help=f"simulated time of {what} [s] (default 20; shorter only for quick checks)")
+
+
+def _reproduce_args(sub) -> None:
+    p = sub.add_parser("reproduce", help="reproduce the paper's results (table and Figs. 5-10)")
+    _add_out(p)
     p.add_argument("--json", action="store_true", help="print the table as JSON")
     p.add_argument("--stiff", action="store_true",
                    help="simulate the paper-faithful law with CVODES (slow, minutes)")
-    p.add_argument("--duration", type=float, metavar="S",
-                   help="simulated time [s] (default 20; shorter only for quick checks)")
+    _add_duration(p, "each run")
     p.set_defaults(func=_cmd_reproduce)
 
 
@@ -176,8 +202,9 @@ def _cmd_reproduce(args) -> int:
 
     if args.duration is not None:
         _positive("--duration", args.duration)
-    repro = reproduce(args.out, runs=default_runs(stiff=args.stiff), duration=args.duration,
-                      progress=True)
+    repro = reproduce(
+        args.out, runs=default_runs(stiff=args.stiff), duration=args.duration, progress=True
+    )
     if args.json:
         print(json.dumps(repro.to_json()))
     else:
@@ -185,8 +212,9 @@ def _cmd_reproduce(args) -> int:
         print(f"written to {args.out}/ ({len(repro.files)} files, {repro.wall_s:.1f} s)")
     failed = [r for r in repro.rows if r["status"] != "ok"]
     for r in failed:
-        print(f"ehopt reproduce: {r['controller']} / {r['scenario']}: {r['message']}",
-              file=sys.stderr)
+        print(
+            f"ehopt reproduce: {r['controller']} / {r['scenario']}: {r['message']}", file=sys.stderr
+        )
     return 1 if failed else 0
 
 
@@ -204,14 +232,18 @@ def _claim_files(path: Path) -> list[Path]:
 def _verify_args(sub) -> None:
     from .verify.check import LEVELS
 
-    p = sub.add_parser("verify", help="check Lyapunov claims (exit 0 certified, 1 refuted, "
-                       "3 undecided)")
+    p = sub.add_parser(
+        "verify", help="check Lyapunov claims (exit 0 certified, 1 refuted, 3 undecided)"
+    )
     p.add_argument("claims", type=Path, help="a claim .toml file or a folder of them")
     p.add_argument("--level", default="sound", help=" | ".join(LEVELS))
     p.add_argument("--json", action="store_true", help="print one JSON object per claim")
     p.add_argument("--max-seconds", type=float, metavar="S", help="budget of the sound level")
-    p.add_argument("--no-write", action="store_true",
-                   help="do not write certificates (written beside each claim at level sound)")
+    p.add_argument(
+        "--no-write",
+        action="store_true",
+        help="do not write certificates (written beside each claim at level sound)",
+    )
     p.set_defaults(func=_cmd_verify)
 
 
@@ -244,8 +276,12 @@ def _cmd_verify(args) -> int:
     results = []
     for claim in claims:
         bar = Progress(claim.budget["max_boxes"], f"verify {claim.name}", enabled=True)
-        res = verify_claim(claim, args.level, max_seconds=args.max_seconds,
-                           progress=lambda done, _: bar.update(done))
+        res = verify_claim(
+            claim,
+            args.level,
+            max_seconds=args.max_seconds,
+            progress=lambda done, _, bar=bar: bar.update(done),
+        )
         bar.close()
         if args.level == "sound" and not args.no_write:
             res.write_certificate()
@@ -262,12 +298,10 @@ def _cmd_verify(args) -> int:
 def _report_args(sub) -> None:
     p = sub.add_parser("report", help="stability-certificate report (Markdown, HTML) with the "
                        "reproduction table")
-    p.add_argument("--out", metavar="DIR", type=Path, default=Path("results"),
-                   help="output folder (default: results)")
+    _add_out(p)
     p.add_argument("--proofs", metavar="DIR", type=Path, default=Path("proofs"),
                    help="folder of claims (default: proofs)")
-    p.add_argument("--duration", type=float, metavar="S",
-                   help="simulated time of the reproduction [s] (default 20)")
+    _add_duration(p, "the reproduction")
     p.set_defaults(func=_cmd_report)
 
 
@@ -299,9 +333,15 @@ def _cmd_report(args) -> int:
         if bound is None:
             continue
         scen = next((s for s in simulated if s in res.claim.name), None)
-        for s in ([scen] if scen else sorted(simulated)):
-            e1_rows.append({"scenario": s, "claim": res.claim.name, "bound_m": bound,
-                            "simulated": simulated.get(s, {})})
+        for s in [scen] if scen else sorted(simulated):
+            e1_rows.append(
+                {
+                    "scenario": s,
+                    "claim": res.claim.name,
+                    "bound_m": bound,
+                    "simulated": simulated.get(s, {}),
+                }
+            )
     files = write_report(args.out, results, repro, e1_rows)
     for f in files:
         print(f)

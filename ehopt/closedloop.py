@@ -74,8 +74,11 @@ class ClosedLoop:
         """Parameter vector ``p`` for ``rhs``/``outputs``; ``nominal`` defaults to ``plant``."""
         gains_type = self.controller.gains_type
         if not isinstance(gains, gains_type):
-            raise InputError("gains", type(gains).__name__,
-                             f"{gains_type.__name__} for controller {self.controller.name!r}")
+            raise InputError(
+                "gains",
+                type(gains).__name__,
+                f"{gains_type.__name__} for controller {self.controller.name!r}",
+            )
         nominal = plant if nominal is None else nominal
         return np.concatenate(
             [plant.to_vector(), nominal.to_vector(), gains.to_vector(), scenario.to_vector()]
@@ -117,8 +120,14 @@ def build_closed_loop(controller: str | Controller) -> ClosedLoop:
     x_plant = ca.vertcat(*[ca.SX.sym(n) for n in STATE_NAMES])
     u_applied = ca.SX.sym("u_applied")
     x_dot_true = ca.SX.sym("x_dot_true", 4)
-    ctx = ControlContext(t=t, x=x_plant, nominal=nominal, reference=sig.reference,
-                         u_applied=u_applied, x_dot=x_dot_true)
+    ctx = ControlContext(
+        t=t,
+        x=x_plant,
+        nominal=nominal,
+        reference=sig.reference,
+        u_applied=u_applied,
+        x_dot=x_dot_true,
+    )
     law = ctrl.build(ctx, gains)
     for what, expr in (("u", law.u), ("state_dot", law.state_dot)):
         if ca.depends_on(expr, x_dot_true):
@@ -150,7 +159,24 @@ def build_closed_loop(controller: str | Controller) -> ClosedLoop:
     outputs = ca.Function("outputs", [x, t, p], [y], ["x", "t", "p"], ["y"])
     if rhs.has_free() or outputs.has_free():
         raise ValueError(f"controller {ctrl.name!r} uses symbols outside its context")
-    symbols = {"x": x, "t": t, "p": p, "xdot": xdot, "y": y, "plant": plant, "nominal": nominal,
-               "gains": gains, "scenario": sig, "u": u_sat}
-    return ClosedLoop(controller=ctrl, rhs=rhs, outputs=outputs, state_names=state_names,
-                      output_names=tuple(named), law=law, symbols=symbols)
+    symbols = {
+        "x": x,
+        "t": t,
+        "p": p,
+        "xdot": xdot,
+        "y": y,
+        "plant": plant,
+        "nominal": nominal,
+        "gains": gains,
+        "scenario": sig,
+        "u": u_sat,
+    }
+    return ClosedLoop(
+        controller=ctrl,
+        rhs=rhs,
+        outputs=outputs,
+        state_names=state_names,
+        output_names=tuple(named),
+        law=law,
+        symbols=symbols,
+    )

@@ -73,31 +73,49 @@ class Derivation:
             if key in self.law.terms:
                 outs.append(self.law.terms[key])
                 names.append(key)
-        return ca.Function(f"{self.name}_law", [i["t"], i["x"], i["xc"], i["reference"],
-                                                i["nominal"], i["gains"]], outs,
-                           ["t", "x", "xc", "r", "nominal", "gains"], names)
+        return ca.Function(
+            f"{self.name}_law",
+            [i["t"], i["x"], i["xc"], i["reference"], i["nominal"], i["gains"]],
+            outs,
+            ["t", "x", "xc", "r", "nominal", "gains"],
+            names,
+        )
 
     def step_function(self) -> ca.Function:
         """``<name>_step(dt, t, x, xc, r, nominal, gains) -> (u, xc_next)``, Euler on xc."""
         i = self.inputs
         xc_next = i["xc"] + i["dt"] * self.closed(self.law.state_dot)
-        return ca.Function(f"{self.name}_step", [i["dt"], i["t"], i["x"], i["xc"], i["reference"],
-                                                 i["nominal"], i["gains"]], [self.u, xc_next],
-                           ["dt", "t", "x", "xc", "r", "nominal", "gains"], ["u", "xc_next"])
+        return ca.Function(
+            f"{self.name}_step",
+            [i["dt"], i["t"], i["x"], i["xc"], i["reference"], i["nominal"], i["gains"]],
+            [self.u, xc_next],
+            ["dt", "t", "x", "xc", "r", "nominal", "gains"],
+            ["u", "xc_next"],
+        )
 
     def sections(self) -> list[tuple[str, list[tuple[str, ca.SX]]]]:
         """Named groups of scalar expressions, in the order of the derivation."""
         T = self.law.terms
         out = []
-        step1 = [(k, T[k]) for k in ("e1", "e1_dot", "x2d", "x2d_dot", "e2", "s1", "alpha")
-                 if k in T]
+        step1 = [
+            (k, T[k]) for k in ("e1", "e1_dot", "x2d", "x2d_dot", "e2", "s1", "alpha") if k in T
+        ]
         if step1:
             out.append(("Step 1: virtual control alpha (eq. 15-19)", step1))
-            out.append(("alpha-dot: exact total derivative by automatic differentiation "
-                        "(x2' = x3/m - f1 + d1_hat)", [("alpha_dot", T["alpha_dot"])]))
-            out.append(("Step 2: control law (eq. 26-31)",
-                        [(k, T[k]) for k in ("x3", "e3", "s2", "f2_hat", "g_hat") if k in T] +
-                        [("u_command", self.law.u), ("u", self.u)]))
+            out.append(
+                (
+                    "alpha-dot: exact total derivative by automatic differentiation "
+                    "(x2' = x3/m - f1 + d1_hat)",
+                    [("alpha_dot", T["alpha_dot"])],
+                )
+            )
+            out.append(
+                (
+                    "Step 2: control law (eq. 26-31)",
+                    [(k, T[k]) for k in ("x3", "e3", "s2", "f2_hat", "g_hat") if k in T]
+                    + [("u_command", self.law.u), ("u", self.u)],
+                )
+            )
         else:
             out.append(("Control law", [("u_command", self.law.u), ("u", self.u)]))
         names = self.law.state_names
@@ -108,8 +126,9 @@ class Derivation:
         if eso:
             out.append(("Extended state observer (eq. 13)", eso))
         if adapt:
-            out.append(("Adaptive laws, derived from L2 (eq. 37); g weights projected onto >= 0",
-                        adapt))
+            out.append(
+                ("Adaptive laws, derived from L2 (eq. 37); g weights projected onto >= 0", adapt)
+            )
         if rest:
             out.append(("Controller states", rest))
         return out
@@ -128,15 +147,28 @@ def derive(controller: str | Controller) -> Derivation:
     p_nom, nominal = PlantParams.symbols("nominal")
     p_gain, gains = ctrl.gains_type.symbols("gains")
     u_applied = ca.SX.sym("u_applied")
-    ctx = ControlContext(t=t, x=x, nominal=nominal, reference=reference, u_applied=u_applied,
-                         x_dot=ca.SX.sym("x_dot", 4))
+    ctx = ControlContext(
+        t=t,
+        x=x,
+        nominal=nominal,
+        reference=reference,
+        u_applied=u_applied,
+        x_dot=ca.SX.sym("x_dot", 4),
+    )
     law = ctrl.build(ctx, gains)
     u_max = nominal["input_limit"]
     u = ca.fmin(ca.fmax(law.u, -u_max), u_max)
-    inputs = {"t": t, "x": x, "xc": law.state, "reference": ca.vertcat(*reference),
-              "nominal": p_nom, "gains": p_gain, "dt": ca.SX.sym("dt"), "u_applied": u_applied}
-    return Derivation(controller=ctrl, law=law, inputs=inputs, u=u,
-                      loop=build_closed_loop(ctrl))
+    inputs = {
+        "t": t,
+        "x": x,
+        "xc": law.state,
+        "reference": ca.vertcat(*reference),
+        "nominal": p_nom,
+        "gains": p_gain,
+        "dt": ca.SX.sym("dt"),
+        "u_applied": u_applied,
+    }
+    return Derivation(controller=ctrl, law=law, inputs=inputs, u=u, loop=build_closed_loop(ctrl))
 
 
 def _text(d: Derivation, latex: bool) -> str:
@@ -144,25 +176,32 @@ def _text(d: Derivation, latex: bool) -> str:
     for title, items in d.sections():
         body = render(items, latex=latex)
         if latex:
-            blocks.append(f"\\section*{{{_tex_escape(title)}}}\n\\begin{{align*}}\n{body}"
-                          "\\end{align*}\n")
+            blocks.append(
+                f"\\section*{{{_tex_escape(title)}}}\n\\begin{{align*}}\n{body}\\end{{align*}}\n"
+            )
         else:
             blocks.append(f"## {title}\n{body}")
     title = "Closed-loop right-hand side (truth plant, saturated input, scenario reference)"
     body = render(d.closed_loop_items(), latex=latex)
     if latex:
-        blocks.append(f"\\section*{{{_tex_escape(title)}}}\n\\begin{{align*}}\n{body}\\end{{align*}}\n")
-        head = ("\\documentclass{article}\n\\usepackage{amsmath}\n\\usepackage[a3paper,landscape,"
-                "margin=1cm]{geometry}\n\\allowdisplaybreaks\n\\begin{document}\n"
-                f"\\title{{ehopt derivation: {_tex_escape(d.controller.name)}}}\\maketitle\n"
-                "Generated by \\texttt{ehopt derive --format latex} from the CasADi expressions "
-                "the simulator compiles. $w_k$ are shared subexpressions; $[c]$ is 1 if $c$ "
-                "holds, else 0.\n\n")
+        blocks.append(
+            f"\\section*{{{_tex_escape(title)}}}\n\\begin{{align*}}\n{body}\\end{{align*}}\n"
+        )
+        head = (
+            "\\documentclass{article}\n\\usepackage{amsmath}\n\\usepackage[a3paper,landscape,"
+            "margin=1cm]{geometry}\n\\allowdisplaybreaks\n\\begin{document}\n"
+            f"\\title{{ehopt derivation: {_tex_escape(d.controller.name)}}}\\maketitle\n"
+            "Generated by \\texttt{ehopt derive --format latex} from the CasADi expressions "
+            "the simulator compiles. $w_k$ are shared subexpressions; $[c]$ is 1 if $c$ "
+            "holds, else 0.\n\n"
+        )
         return head + "\n".join(blocks) + "\\end{document}\n"
     blocks.append(f"## {title}\n{body}")
-    head = (f"# ehopt derivation: {d.controller.name} ({d.controller.summary})\n"
-            "# Rendered from the CasADi expressions the simulator compiles; wN are shared "
-            "subexpressions.\n\n")
+    head = (
+        f"# ehopt derivation: {d.controller.name} ({d.controller.summary})\n"
+        "# Rendered from the CasADi expressions the simulator compiles; wN are shared "
+        "subexpressions.\n\n"
+    )
     return head + "\n".join(blocks)
 
 

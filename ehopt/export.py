@@ -18,24 +18,76 @@ __all__ = ["render", "latex_symbol"]
 _PREC_ADD, _PREC_MUL, _PREC_UNARY, _PREC_POW, _PREC_ATOM = 1, 2, 3, 4, 5
 
 _LATEX_NAMES = {
-    "area": "A", "volume_1": "V_{01}", "volume_2": "V_{02}", "mass": "m", "viscous_damping": "B",
-    "density": r"\rho", "bulk_modulus": r"\beta", "leakage": "C_t",
-    "discharge_coefficient": "C_d", "area_gradient": "w", "spool_gain": "k_i",
-    "supply_pressure": "p_s", "return_pressure": "p_r", "friction_amplitude": "A_f",
-    "friction_velocity": "v_f", "input_limit": r"u_{\max}", "orifice_transition": r"\delta",
-    "k1": "k_1", "k2": "k_2", "c_e1": "c_{e1}", "d_e1": "d_{e1}", "d_e2": "d_{e2}",
-    "gamma_f2": r"\gamma_{f2}", "gamma_g": r"\gamma_g", "K1": "K_1", "K2": "K_2", "mu": r"\mu",
-    "mu2": r"\mu_2", "eta1": r"\eta_1", "eta2": r"\eta_2", "omega_e": r"\omega_e",
-    "rho_s2": r"\rho_{s2}", "kp": "k_p", "ki": "k_i", "kd": "k_d",
-    "x1d": "x_{1d}", "x1d_1": r"\dot x_{1d}", "x1d_2": r"\ddot x_{1d}",
-    "x1d_3": "x_{1d}^{(3)}", "x1d_4": "x_{1d}^{(4)}", "y": "x_1", "v": "x_2", "p1": "p_1",
-    "p2": "p_2", "x1_hat": r"\hat x_1", "x2_hat": r"\hat x_2", "d1_hat": r"\hat d_1",
-    "u_applied": "u", "t": "t", "dt": r"\Delta t",
-    "alpha": r"\alpha", "alpha_dot": r"\dot\alpha", "s1": "s_1", "s2": "s_2", "e1": "e_1",
-    "e2": "e_2", "e3": "e_3", "e1_dot": r"\dot e_1", "e2_dot": r"\dot e_2", "x2d": "x_{2d}",
-    "x2d_dot": r"\dot x_{2d}", "x3": "x_3", "u": "u", "u_command": r"u_{\mathrm{cmd}}",
-    "f2_hat": r"\hat f_2", "g_hat": r"\hat g", "x1_hat_dot": r"\dot{\hat x}_1",
-    "x2_hat_dot": r"\dot{\hat x}_2", "d1_hat_dot": r"\dot{\hat d}_1", "integral_error": "z",
+    "area": "A",
+    "volume_1": "V_{01}",
+    "volume_2": "V_{02}",
+    "mass": "m",
+    "viscous_damping": "B",
+    "density": r"\rho",
+    "bulk_modulus": r"\beta",
+    "leakage": "C_t",
+    "discharge_coefficient": "C_d",
+    "area_gradient": "w",
+    "spool_gain": "k_i",
+    "supply_pressure": "p_s",
+    "return_pressure": "p_r",
+    "friction_amplitude": "A_f",
+    "friction_velocity": "v_f",
+    "input_limit": r"u_{\max}",
+    "orifice_transition": r"\delta",
+    "k1": "k_1",
+    "k2": "k_2",
+    "c_e1": "c_{e1}",
+    "d_e1": "d_{e1}",
+    "d_e2": "d_{e2}",
+    "gamma_f2": r"\gamma_{f2}",
+    "gamma_g": r"\gamma_g",
+    "K1": "K_1",
+    "K2": "K_2",
+    "mu": r"\mu",
+    "mu2": r"\mu_2",
+    "eta1": r"\eta_1",
+    "eta2": r"\eta_2",
+    "omega_e": r"\omega_e",
+    "rho_s2": r"\rho_{s2}",
+    "kp": "k_p",
+    "ki": "k_i",
+    "kd": "k_d",
+    "x1d": "x_{1d}",
+    "x1d_1": r"\dot x_{1d}",
+    "x1d_2": r"\ddot x_{1d}",
+    "x1d_3": "x_{1d}^{(3)}",
+    "x1d_4": "x_{1d}^{(4)}",
+    "y": "x_1",
+    "v": "x_2",
+    "p1": "p_1",
+    "p2": "p_2",
+    "x1_hat": r"\hat x_1",
+    "x2_hat": r"\hat x_2",
+    "d1_hat": r"\hat d_1",
+    "u_applied": "u",
+    "t": "t",
+    "dt": r"\Delta t",
+    "alpha": r"\alpha",
+    "alpha_dot": r"\dot\alpha",
+    "s1": "s_1",
+    "s2": "s_2",
+    "e1": "e_1",
+    "e2": "e_2",
+    "e3": "e_3",
+    "e1_dot": r"\dot e_1",
+    "e2_dot": r"\dot e_2",
+    "x2d": "x_{2d}",
+    "x2d_dot": r"\dot x_{2d}",
+    "x3": "x_3",
+    "u": "u",
+    "u_command": r"u_{\mathrm{cmd}}",
+    "f2_hat": r"\hat f_2",
+    "g_hat": r"\hat g",
+    "x1_hat_dot": r"\dot{\hat x}_1",
+    "x2_hat_dot": r"\dot{\hat x}_2",
+    "d1_hat_dot": r"\dot{\hat d}_1",
+    "integral_error": "z",
 }
 
 
@@ -71,21 +123,55 @@ def _number(x: float, latex: bool) -> str:
 
 
 _UNARY = {
-    ca.OP_EXP: "exp", ca.OP_LOG: "log", ca.OP_SQRT: "sqrt", ca.OP_SIN: "sin", ca.OP_COS: "cos",
-    ca.OP_TAN: "tan", ca.OP_ASIN: "asin", ca.OP_ACOS: "acos", ca.OP_ATAN: "atan",
-    ca.OP_SINH: "sinh", ca.OP_COSH: "cosh", ca.OP_TANH: "tanh", ca.OP_ASINH: "asinh",
-    ca.OP_ACOSH: "acosh", ca.OP_ATANH: "atanh", ca.OP_FABS: "abs", ca.OP_SIGN: "sign",
-    ca.OP_FLOOR: "floor", ca.OP_CEIL: "ceil", ca.OP_ERF: "erf", ca.OP_LOG1P: "log1p",
+    ca.OP_EXP: "exp",
+    ca.OP_LOG: "log",
+    ca.OP_SQRT: "sqrt",
+    ca.OP_SIN: "sin",
+    ca.OP_COS: "cos",
+    ca.OP_TAN: "tan",
+    ca.OP_ASIN: "asin",
+    ca.OP_ACOS: "acos",
+    ca.OP_ATAN: "atan",
+    ca.OP_SINH: "sinh",
+    ca.OP_COSH: "cosh",
+    ca.OP_TANH: "tanh",
+    ca.OP_ASINH: "asinh",
+    ca.OP_ACOSH: "acosh",
+    ca.OP_ATANH: "atanh",
+    ca.OP_FABS: "abs",
+    ca.OP_SIGN: "sign",
+    ca.OP_FLOOR: "floor",
+    ca.OP_CEIL: "ceil",
+    ca.OP_ERF: "erf",
+    ca.OP_LOG1P: "log1p",
     ca.OP_EXPM1: "expm1",
 }
-_LATEX_UNARY = {"atan": r"\arctan", "tanh": r"\tanh", "exp": r"\exp", "log": r"\log",
-                "sin": r"\sin", "cos": r"\cos", "sinh": r"\sinh", "cosh": r"\cosh"}
-_BINARY_FUN = {ca.OP_FMIN: "min", ca.OP_FMAX: "max", ca.OP_ATAN2: "atan2",
-               ca.OP_HYPOT: "hypot", ca.OP_COPYSIGN: "copysign"}
-_COMPARE = {ca.OP_LT: "<", ca.OP_LE: "<=", ca.OP_EQ: "==", ca.OP_NE: "!=", ca.OP_AND: "&&",
-            ca.OP_OR: "||"}
-_LATEX_COMPARE = {"<": "<", "<=": r"\le", "==": "=", "!=": r"\ne", "&&": r"\wedge",
-                  "||": r"\vee"}
+_LATEX_UNARY = {
+    "atan": r"\arctan",
+    "tanh": r"\tanh",
+    "exp": r"\exp",
+    "log": r"\log",
+    "sin": r"\sin",
+    "cos": r"\cos",
+    "sinh": r"\sinh",
+    "cosh": r"\cosh",
+}
+_BINARY_FUN = {
+    ca.OP_FMIN: "min",
+    ca.OP_FMAX: "max",
+    ca.OP_ATAN2: "atan2",
+    ca.OP_HYPOT: "hypot",
+    ca.OP_COPYSIGN: "copysign",
+}
+_COMPARE = {
+    ca.OP_LT: "<",
+    ca.OP_LE: "<=",
+    ca.OP_EQ: "==",
+    ca.OP_NE: "!=",
+    ca.OP_AND: "&&",
+    ca.OP_OR: "||",
+}
+_LATEX_COMPARE = {"<": "<", "<=": r"\le", "==": "=", "!=": r"\ne", "&&": r"\wedge", "||": r"\vee"}
 
 
 def render(items: list[tuple[str, ca.SX]], *, latex: bool = False) -> str:
@@ -106,7 +192,6 @@ def render(items: list[tuple[str, ca.SX]], *, latex: bool = False) -> str:
     syms = ca.symvar(ca.vertcat(*exprs)) if exprs else []
     f = ca.Function("render", syms, exprs)
     # node ids per instruction; work slots are reused by CasADi, so map slot -> current node
-    nodes: list[tuple[str, int]] = []  # (rendering, precedence) per node, filled lazily
     slot: dict[int, int] = {}
     uses: dict[int, int] = {}
     ops: list[tuple[int, list[int]]] = []  # node -> (op, operand nodes)
@@ -166,16 +251,21 @@ def render(items: list[tuple[str, ca.SX]], *, latex: bool = False) -> str:
             return paren(r[0][0], r[0][1], _PREC_ADD) + sign + rhs, _PREC_ADD
         if op == ca.OP_MUL:
             mid = r" \, " if latex else "*"
-            return paren(r[0][0], r[0][1], _PREC_MUL) + mid + paren(r[1][0], r[1][1], _PREC_MUL), \
-                _PREC_MUL
+            return paren(r[0][0], r[0][1], _PREC_MUL) + mid + paren(
+                r[1][0], r[1][1], _PREC_MUL
+            ), _PREC_MUL
         if op == ca.OP_DIV:
             if latex:
                 return rf"\frac{{{r[0][0]}}}{{{r[1][0]}}}", _PREC_ATOM
-            return paren(r[0][0], r[0][1], _PREC_MUL) + "/" + paren(r[1][0], r[1][1],
-                                                                     _PREC_MUL + 1), _PREC_MUL
+            return paren(r[0][0], r[0][1], _PREC_MUL) + "/" + paren(
+                r[1][0], r[1][1], _PREC_MUL + 1
+            ), _PREC_MUL
         if op == ca.OP_INV:
-            return (rf"\frac{{1}}{{{r[0][0]}}}", _PREC_ATOM) if latex else \
-                ("1/" + paren(r[0][0], r[0][1], _PREC_MUL + 1), _PREC_MUL)
+            return (
+                (rf"\frac{{1}}{{{r[0][0]}}}", _PREC_ATOM)
+                if latex
+                else ("1/" + paren(r[0][0], r[0][1], _PREC_MUL + 1), _PREC_MUL)
+            )
         if op == ca.OP_NEG:
             return "-" + paren(r[0][0], r[0][1], _PREC_POW), _PREC_UNARY
         if op == ca.OP_TWICE:
@@ -185,8 +275,11 @@ def render(items: list[tuple[str, ca.SX]], *, latex: bool = False) -> str:
             return (base + "^{2}" if latex else base + "^2"), _PREC_POW
         if op in (ca.OP_POW, ca.OP_CONSTPOW):
             base = paren(r[0][0], r[0][1], _PREC_ATOM)
-            return (base + "^{" + r[1][0] + "}" if latex else base + "^" +
-                    paren(r[1][0], r[1][1], _PREC_ATOM)), _PREC_POW
+            return (
+                base + "^{" + r[1][0] + "}"
+                if latex
+                else base + "^" + paren(r[1][0], r[1][1], _PREC_ATOM)
+            ), _PREC_POW
         if op == ca.OP_SQRT and latex:
             return rf"\sqrt{{{r[0][0]}}}", _PREC_ATOM
         if op in _UNARY:
@@ -202,13 +295,17 @@ def render(items: list[tuple[str, ca.SX]], *, latex: bool = False) -> str:
             return f"{name}{open_}{r[0][0]}, {r[1][0]}{close}", _PREC_ATOM
         if op in _COMPARE:
             sym = _LATEX_COMPARE[_COMPARE[op]] if latex else _COMPARE[op]
-            return paren(r[0][0], r[0][1], _PREC_ADD) + f" {sym} " + \
-                paren(r[1][0], r[1][1], _PREC_ADD), _PREC_ADD - 1
+            return paren(r[0][0], r[0][1], _PREC_ADD) + f" {sym} " + paren(
+                r[1][0], r[1][1], _PREC_ADD
+            ), _PREC_ADD - 1
         if op == ca.OP_NOT:
             return ((r"\neg " if latex else "!") + paren(r[0][0], r[0][1], _PREC_ATOM)), _PREC_UNARY
         if op == ca.OP_IF_ELSE_ZERO:
             if latex:
-                return rf"\left[{r[0][0]}\right] {paren(r[1][0], r[1][1], _PREC_MUL + 1)}", _PREC_MUL
+                return (
+                    rf"\left[{r[0][0]}\right] {paren(r[1][0], r[1][1], _PREC_MUL + 1)}",
+                    _PREC_MUL,
+                )
             return f"if_else_zero({r[0][0]}, {r[1][0]})", _PREC_ATOM
         if op == ca.OP_ASSIGN:
             return r[0]

@@ -136,8 +136,9 @@ def compile_functions(
             src = Path(tmp) / f"{name}.c"
             src.write_text(source)
             out = Path(tmp) / library.name
-            proc = subprocess.run([cc, *flags, str(src), "-o", str(out), "-lm"],
-                                  capture_output=True, text=True)
+            proc = subprocess.run(
+                [cc, *flags, str(src), "-o", str(out), "-lm"], capture_output=True, text=True
+            )
             if proc.returncode != 0:
                 if backend == "native":
                     raise CompileError(f"{cc} failed: {proc.stderr.strip()[:400]}")

@@ -81,13 +81,15 @@ class PlantParams(Record):
     """Spool opening per unit valve input, x_v = k_i u [m/V]."""
 
     supply_pressure: float = quantity(
-        28e6, "Pa", lo=0.0, lo_open=True, why="28 MPa (4000 psi): aerospace/launcher actuator supply"
+        28e6,
+        "Pa",
+        lo=0.0,
+        lo_open=True,
+        why="28 MPa (4000 psi): aerospace/launcher actuator supply",
     )
     """Supply pressure p_s [Pa]."""
 
-    return_pressure: float = quantity(
-        0.3e6, "Pa", lo=0.0, why="0.3 MPa tank-line back pressure"
-    )
+    return_pressure: float = quantity(0.3e6, "Pa", lo=0.0, why="0.3 MPa tank-line back pressure")
     """Return (tank) pressure p_r [Pa]."""
 
     friction_amplitude: float = quantity(
@@ -127,7 +129,7 @@ class PlantParams(Record):
     # -- derived quantities ----------------------------------------------------------------------
     @property
     def kq(self) -> float:
-        """Valve flow gain kq = Cd w / sqrt(rho), so Q = sqrt(2) kq x_v sqrt(dp) [m^2/(s sqrt(Pa))]."""
+        """Valve flow gain kq = Cd w / sqrt(rho): Q = sqrt(2) kq x_v sqrt(dp) [m^2/(s sqrt(Pa))]."""
         return self.discharge_coefficient * self.area_gradient / math.sqrt(self.density)
 
     @property

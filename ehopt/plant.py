@@ -8,8 +8,9 @@ Two models are built from the same parameter symbols:
 
 Derived rather than copied (see ``docs/errata.md``): multiplying the load-pressure equation (7) by A
 gives ``f2 = beta (1/V1 + 1/V2)(A^2 x2 + Ct x3)``; the paper's eq. (8) drops the factor A from the
-leakage term. The orifice law uses the signed, regularised root ``sr(dp) = dp / (dp^2 + delta^2)^(1/4)``
-(equal to ``sign(dp) sqrt(|dp|)`` for ``|dp| >> delta``): it admits reverse flow instead of taking the
+leakage term. The orifice law uses the signed, regularised root
+``sr(dp) = dp / (dp^2 + delta^2)^(1/4)`` (equal to ``sign(dp) sqrt(|dp|)`` for ``|dp| >> delta``):
+it admits reverse flow instead of taking the
 root of a negative drop, and keeps the right-hand side differentiable.
 """
 
@@ -45,9 +46,13 @@ def signed_root(dp, delta):
 
 
 def _ku(P: dict) -> ca.SX:
-    return math.sqrt(2.0) * P["discharge_coefficient"] * P["area_gradient"] / ca.sqrt(P["density"]) * P[
-        "spool_gain"
-    ]
+    return (
+        math.sqrt(2.0)
+        * P["discharge_coefficient"]
+        * P["area_gradient"]
+        / ca.sqrt(P["density"])
+        * P["spool_gain"]
+    )
 
 
 def chamber_volumes(y, P: dict):
@@ -94,7 +99,7 @@ def truth_rhs(x, u, force, P: dict) -> ca.SX:
     q1 = ku * u * lam1
     q2 = ku * u * lam2
     pl = p1 - p2
-    acc = (A * pl - P["viscous_damping"] * v - P["friction_amplitude"] * friction_shape(v, P) + force)
+    acc = A * pl - P["viscous_damping"] * v - P["friction_amplitude"] * friction_shape(v, P) + force
     return ca.vertcat(
         v,
         acc / P["mass"],
@@ -115,7 +120,7 @@ def design_f2(y, v, x3, P: dict):
 
 
 def paper_printed_f2(y, v, x3, P: dict):
-    """f2 as printed after eq. (8): the leakage term lacks the factor A (kept to show the erratum)."""
+    """f2 as printed after eq. (8): its leakage term lacks the factor A (kept for the erratum)."""
     V1, V2 = chamber_volumes(y, P)
     pl = x3 / P["area"]
     k = 1 / V1 + 1 / V2
@@ -153,13 +158,29 @@ def build_plant() -> PlantModel:
     p, P = PlantParams.symbols("plant")
     x = ca.SX.sym("x", 4)
     u, f = ca.SX.sym("u"), ca.SX.sym("f")
-    y, v, p1, p2, x3 = ca.SX.sym("y"), ca.SX.sym("v"), ca.SX.sym("p1"), ca.SX.sym("p2"), ca.SX.sym("x3")
+    y, v, p1, p2, x3 = (
+        ca.SX.sym("y"),
+        ca.SX.sym("v"),
+        ca.SX.sym("p1"),
+        ca.SX.sym("p2"),
+        ca.SX.sym("x3"),
+    )
     return PlantModel(
-        truth=ca.Function("truth", [x, u, f, p], [truth_rhs(x, u, f, P)], ["x", "u", "f", "p"], ["xdot"]),
+        truth=ca.Function(
+            "truth", [x, u, f, p], [truth_rhs(x, u, f, P)], ["x", "u", "f", "p"], ["xdot"]
+        ),
         f1=ca.Function("f1", [v, p], [design_f1(v, P)], ["v", "p"], ["f1"]),
-        f2=ca.Function("f2", [y, v, x3, p], [design_f2(y, v, x3, P)], ["y", "v", "x3", "p"], ["f2"]),
-        g=ca.Function("g", [u, y, p1, p2, p], [design_g(u, y, p1, p2, P)], ["u", "y", "p1", "p2", "p"],
-                      ["g"]),
-        paper_f2=ca.Function("paper_f2", [y, v, x3, p], [paper_printed_f2(y, v, x3, P)],
-                             ["y", "v", "x3", "p"], ["f2"]),
+        f2=ca.Function(
+            "f2", [y, v, x3, p], [design_f2(y, v, x3, P)], ["y", "v", "x3", "p"], ["f2"]
+        ),
+        g=ca.Function(
+            "g", [u, y, p1, p2, p], [design_g(u, y, p1, p2, P)], ["u", "y", "p1", "p2", "p"], ["g"]
+        ),
+        paper_f2=ca.Function(
+            "paper_f2",
+            [y, v, x3, p],
+            [paper_printed_f2(y, v, x3, P)],
+            ["y", "v", "x3", "p"],
+            ["f2"],
+        ),
     )

@@ -42,20 +42,24 @@ def plot_tracking(result: SimulationResult, title: str | None = None):
     ax2.grid(alpha=0.3)
     info = result.info
     m = result.metrics
-    ax1.set_title(title or f"{info.get('controller', '')} / {info.get('scenario', '')}: "
-                  f"max |e| = {1e3 * m.get('max_abs_error_m', float('nan')):.4g} mm")
+    ax1.set_title(
+        title
+        or f"{info.get('controller', '')} / {info.get('scenario', '')}: "
+        f"max |e| = {1e3 * m.get('max_abs_error_m', float('nan')):.4g} mm"
+    )
     fig.tight_layout()
     return fig
 
 
 def plot_eso(result: SimulationResult, title: str | None = None):
-    """Disturbance and its ESO estimate in N (top) and the observation error (bottom), like Fig. 7."""
+    """Disturbance and its ESO estimate in N (top), observation error (bottom), like Fig. 7."""
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     t = result.t
     err = result["eso_error_N"]
     ax1.plot(t, result["disturbance_N"] / 1e3, "k--", lw=1.2, label="disturbance $m\\,d_1$")
-    ax1.plot(t, result["disturbance_estimate_N"] / 1e3, "r", lw=0.9,
-             label="ESO estimate $m\\,\\hat d_1$")
+    ax1.plot(
+        t, result["disturbance_estimate_N"] / 1e3, "r", lw=0.9, label="ESO estimate $m\\,\\hat d_1$"
+    )
     ax1.set_ylabel("force [kN]")
     ax1.legend(loc="upper left")
     ax1.grid(alpha=0.3)
@@ -64,7 +68,10 @@ def plot_eso(result: SimulationResult, title: str | None = None):
     ax2.set_xlabel("time [s]")
     ax2.grid(alpha=0.3)
     info = result.info
-    ax1.set_title(title or f"ESO ({info.get('controller', '')} / {info.get('scenario', '')}): "
-                  f"max |error| = {np.max(np.abs(err)):.4g} N")
+    ax1.set_title(
+        title
+        or f"ESO ({info.get('controller', '')} / {info.get('scenario', '')}): "
+        f"max |error| = {np.max(np.abs(err)):.4g} N"
+    )
     fig.tight_layout()
     return fig

@@ -15,8 +15,15 @@ class Progress:
     runs print nothing.
     """
 
-    def __init__(self, total: float, label: str = "", *, enabled: bool = True,
-                 min_seconds: float = 1.0, stream=None):
+    def __init__(
+        self,
+        total: float,
+        label: str = "",
+        *,
+        enabled: bool = True,
+        min_seconds: float = 1.0,
+        stream=None,
+    ):
         self.total = float(total) if total else 1.0
         self.label = label
         self.stream = stream if stream is not None else sys.stderr

@@ -49,16 +49,26 @@ def _signed_log(c: np.ndarray) -> np.ndarray:
     return np.sign(c) * np.log10(1 + np.abs(c) / ref)
 
 
-def slice_figure(problem, zoom: bool = False, n: int = 160):
-    """The claim's condition over a 2-D slice (other variables at mid-box); zero contour dashed."""
+def slice_figure(problem, zoom: bool = False, n: int = 160, through=None):
+    """The claim's condition over a 2-D slice; zero contour dashed, neighbourhood in green.
+
+    The slice passes through ``through`` (a point z, e.g. a counterexample) or the box centre.
+    """
     import matplotlib.pyplot as plt
 
     i, j = _axes(problem)
     lo, hi = problem.lo.copy(), problem.hi.copy()
-    centre = 0.5 * (lo + hi)
+    centre = 0.5 * (lo + hi) if through is None else np.asarray(through, dtype=float)
     if zoom and problem.level > 0:
-        r = 20 * np.sqrt(2 * problem.level)
+        # 20 times the neighbourhood's extent along each axis, from its curvature at the centre
+        import casadi as ca
+
+        hess = ca.Function(
+            "h", [problem.z], [ca.diag(ca.hessian(problem.neighbourhood, problem.z)[0])]
+        )
+        curv = np.asarray(hess(centre)).ravel()
         for k in (i, j):
+            r = 20 * np.sqrt(2 * problem.level / curv[k]) if curv[k] > 0 else np.inf
             lo[k], hi[k] = max(lo[k], centre[k] - r), min(hi[k], centre[k] + r)
     a = np.linspace(lo[i], hi[i], n)
     b = np.linspace(lo[j], hi[j], n)
@@ -69,8 +79,15 @@ def slice_figure(problem, zoom: bool = False, n: int = 160):
     cond, neigh = (np.asarray(v).ravel() for v in problem.check.map(n * n)(Z))
     C = cond.reshape(n, n)
     fig, ax = plt.subplots(figsize=(5.2, 4.2))
-    pc = ax.pcolormesh(A, Bm, _signed_log(C), cmap="RdBu_r", shading="auto",
-                       vmin=-np.nanmax(np.abs(_signed_log(C))), vmax=np.nanmax(np.abs(_signed_log(C))))
+    pc = ax.pcolormesh(
+        A,
+        Bm,
+        _signed_log(C),
+        cmap="RdBu_r",
+        shading="auto",
+        vmin=-np.nanmax(np.abs(_signed_log(C))),
+        vmax=np.nanmax(np.abs(_signed_log(C))),
+    )
     fig.colorbar(pc, ax=ax, label="sign(c) log10(1 + |c|/c0)")
     if np.nanmin(C) < 0 < np.nanmax(C):
         ax.contour(A, Bm, C, levels=[0.0], colors="k", linewidths=1.0, linestyles="--")
@@ -80,7 +97,14 @@ def slice_figure(problem, zoom: bool = False, n: int = 160):
             ax.contour(A, Bm, N, levels=[problem.level], colors="g", linewidths=1.2)
     ax.set_xlabel(problem.names[i])
     ax.set_ylabel(problem.names[j] if j != i else "")
-    ax.set_title(("zoom: " if zoom else "") + "condition (red > 0 violates)")
+    if through is not None:
+        ax.plot(centre[i], centre[j], "k*", ms=12)
+    ax.set_title(
+        ("zoom: " if zoom else "")
+        + "condition (red > 0 violates)"
+        + (" (through the counterexample)" if through is not None else ""),
+        fontsize=9,
+    )
     fig.tight_layout()
     return fig
 
@@ -98,10 +122,13 @@ def partition_figure(problem, leaves: dict):
         if kind not in leaves:
             continue
         lo, hi = leaves[kind]
-        rects = [Rectangle((lo[i, k], lo[j, k]), hi[i, k] - lo[i, k],
-                           max(hi[j, k] - lo[j, k], 1e-300)) for k in range(lo.shape[1])]
-        ax.add_collection(PatchCollection(rects, facecolor=colour, edgecolor="k", lw=0.1,
-                                          alpha=0.5, label=kind))
+        rects = [
+            Rectangle((lo[i, k], lo[j, k]), hi[i, k] - lo[i, k], max(hi[j, k] - lo[j, k], 1e-300))
+            for k in range(lo.shape[1])
+        ]
+        ax.add_collection(
+            PatchCollection(rects, facecolor=colour, edgecolor="k", lw=0.1, alpha=0.5, label=kind)
+        )
     ax.set_xlim(problem.lo[i], problem.hi[i])
     lo_j, hi_j = problem.lo[j], problem.hi[j]
     ax.set_ylim(lo_j, hi_j if hi_j > lo_j else lo_j + 1)
@@ -110,8 +137,11 @@ def partition_figure(problem, leaves: dict):
     ax.set_title("partition: proven / excluded / open")
     from matplotlib.patches import Patch
 
-    ax.legend(handles=[Patch(color=c, label=k) for k, c in colours.items() if k in leaves],
-              loc="upper right", fontsize=8)
+    ax.legend(
+        handles=[Patch(color=c, label=k) for k, c in colours.items() if k in leaves],
+        loc="upper right",
+        fontsize=8,
+    )
     fig.tight_layout()
     return fig
 
@@ -136,36 +166,52 @@ def _claim_section(result, images: dict, md: list, page: list) -> None:
     p = result.problem
     c = result.claim
     st = result.stats
-    items = [f"statement: {p.statement if p else '-'}", f"outcome: {result.message}",
-             f"claim hash: {c.hash}; expected: {c.expect or 'certified'}"]
+    items = [
+        f"statement: {p.statement if p else '-'}",
+        f"outcome: {result.message}",
+        f"claim hash: {c.hash}; expected: {c.expect or 'certified'}",
+    ]
     if p is not None:
         for key, chk in p.system.checks.items():
             items.append(f"check {key}: {json.dumps(chk, default=str)}")
         if p.eliminated:
-            info = {k: v for k, v in p.eliminated.items()
-                    if k not in ("counterexample", "counterexample_values")}
+            info = {
+                k: v
+                for k, v in p.eliminated.items()
+                if k not in ("counterexample", "counterexample_values")
+            }
             items.append(f"eliminated: {json.dumps(info, default=str)[:400]}")
     if "boxes_processed" in st:
-        items.append(f"boxes: {st['boxes_processed']} processed, {st['boxes_proven']} proven, "
-                     f"{st['boxes_excluded']} excluded, {st['remaining_boxes']} open "
-                     f"({100 * st['remaining_volume_fraction']:.3g} % of the volume); "
-                     f"{st.get('boxes_per_s') or 0:.0f} boxes/s; wall {st['wall_s']:.3g} s")
+        items.append(
+            f"boxes: {st['boxes_processed']} processed, {st['boxes_proven']} proven, "
+            f"{st['boxes_excluded']} excluded, {st['remaining_boxes']} open "
+            f"({100 * st['remaining_volume_fraction']:.3g} % of the volume); "
+            f"{st.get('boxes_per_s') or 0:.0f} boxes/s; wall {st['wall_s']:.3g} s"
+        )
     if result.counterexample:
         cex = result.counterexample
-        items.append(f"counterexample: {json.dumps(cex['point'])}; V = {cex['V']:.6g}, "
-                     f"V' = {cex['Vdot']:.6g}; the replay violates the claim: "
-                     f"{cex['replay']['violates_claim']}")
+        items.append(
+            f"counterexample: {json.dumps(cex['point'])}; V = {cex['V']:.6g}, "
+            f"V' = {cex['Vdot']:.6g}; the replay violates the claim: "
+            f"{cex['replay']['violates_claim']}"
+        )
     md += [f"### {c.name}: {result.status}", "", c.description, ""]
     md += [f"- {line}" for line in items] + [""]
-    page.append(f"<h3 id='{html.escape(c.name)}'>{html.escape(c.name)}: "
-                f"<span class='{result.status}'>{result.status}</span></h3>")
+    page.append(
+        f"<h3 id='{html.escape(c.name)}'>{html.escape(c.name)}: "
+        f"<span class='{result.status}'>{result.status}</span></h3>"
+    )
     page.append(f"<p>{html.escape(c.description)}</p>")
     page.append("<ul>" + "".join(f"<li>{html.escape(line)}</li>" for line in items) + "</ul>")
     imgs = []
     if p is not None:
-        imgs.append(slice_figure(p))
+        through = None
+        if result.counterexample and not p.eliminated.get("failed"):
+            point = result.counterexample["point"]
+            through = [point[name] for name in p.names]
+        imgs.append(slice_figure(p, through=through))
         if p.strict and p.level > 0:
-            imgs.append(slice_figure(p, zoom=True))
+            imgs.append(slice_figure(p, zoom=True, through=through))
         if result.leaves:
             imgs.append(partition_figure(p, result.leaves))
     if result.counterexample:
@@ -173,40 +219,54 @@ def _claim_section(result, images: dict, md: list, page: list) -> None:
     for k, fig in enumerate(imgs):
         data = base64.b64encode(_png(fig)).decode()
         images[f"{c.name}_{k}"] = data
-        page.append(f"<img alt='{html.escape(c.name)} plot {k}' src='data:image/png;base64,"
-                    f"{data}'>")
+        page.append(
+            f"<img alt='{html.escape(c.name)} plot {k}' src='data:image/png;base64,{data}'>"
+        )
 
 
 def write_report(out: Path, results: list, reproduction=None, e1_rows: list | None = None) -> list:
     """Write ``report.md`` and ``report.html`` (self-contained) into ``out``; return the paths."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    md = ["# ehopt stability-certificate report", "",
-          "Generated by `ehopt report`. Certified claims were proven by sound interval "
-          "branch-and-bound (outward rounding, every box closed); refuted ones carry a point "
-          "that violates them in floating point.", "",
-          "| claim | status | expected | boxes | wall [s] | description |",
-          "|---|---|---|---|---|---|"]
+    md = [
+        "# ehopt stability-certificate report",
+        "",
+        "Generated by `ehopt report`. Certified claims were proven by sound interval "
+        "branch-and-bound (outward rounding, every box closed); refuted ones carry a point "
+        "that violates them in floating point.",
+        "",
+        "| claim | status | expected | boxes | wall [s] | description |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in results:
-        md.append(f"| {r.claim.name} | {r.status} | {r.claim.expect or 'certified'} | "
-                  f"{r.stats.get('boxes_processed', '-')} | {r.stats.get('wall_s', 0):.3g} | "
-                  f"{r.claim.description} |")
+        md.append(
+            f"| {r.claim.name} | {r.status} | {r.claim.expect or 'certified'} | "
+            f"{r.stats.get('boxes_processed', '-')} | {r.stats.get('wall_s', 0):.3g} | "
+            f"{r.claim.description} |"
+        )
     md.append("")
     if e1_rows:
-        md += ["## Certified bounds on the tracking error", "",
-               "| scenario | claim | certified ultimate bound on abs(e1) [mm] | simulated max abs(e1) "
-               "[mm] (law) |", "|---|---|---|---|"]
+        md += [
+            "## Certified bounds on the tracking error",
+            "",
+            "| scenario | claim | certified ultimate bound on abs(e1) [mm] | simulated max abs(e1) "
+            "[mm] (law) |",
+            "|---|---|---|---|",
+        ]
         for row in e1_rows:
             sims = ", ".join(f"{1e3 * v:.4g} ({k})" for k, v in row["simulated"].items())
-            md.append(f"| {row['scenario']} | {row['claim']} | {1e3 * row['bound_m']:.4g} | "
-                      f"{sims} |")
+            md.append(
+                f"| {row['scenario']} | {row['claim']} | {1e3 * row['bound_m']:.4g} | {sims} |"
+            )
         md.append("")
     table = md.copy()
-    page = ["<!DOCTYPE html><html><head><meta charset='utf-8'><title>ehopt report</title>",
-            "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}"
-            "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:3px 6px}"
-            ".certified{color:#2ca02c}.refuted{color:#d62728}.undecided{color:#ff7f0e}"
-            "img{max-width:49%;margin:2px}</style></head><body>"]
+    page = [
+        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>ehopt report</title>",
+        "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}"
+        "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:3px 6px}"
+        ".certified{color:#2ca02c}.refuted{color:#d62728}.undecided{color:#ff7f0e}"
+        "img{max-width:49%;margin:2px}</style></head><body>",
+    ]
     page.append(_md_table_html(table))
     md += ["## Claims", ""]
     page.append("<h2>Claims</h2>")
@@ -231,10 +291,16 @@ def _md_table_html(lines: list[str]) -> str:
     def flush():
         if rows:
             head, body = rows[0], [r for r in rows[2:]]
-            out.append("<table><tr>" + "".join(f"<th>{html.escape(c)}</th>" for c in head)
-                       + "</tr>" + "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>"
-                                                            for c in r) + "</tr>" for r in body)
-                       + "</table>")
+            out.append(
+                "<table><tr>"
+                + "".join(f"<th>{html.escape(c)}</th>" for c in head)
+                + "</tr>"
+                + "".join(
+                    "<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>"
+                    for r in body
+                )
+                + "</table>"
+            )
             rows.clear()
 
     for line in lines:

@@ -99,28 +99,47 @@ class Reproduction:
             ratio = r["max_abs_error_m"] / paper
             verdict = "at or below" if ratio <= 1 else f"{ratio:.2f}x above"
             halving = r.get("halving_rel_change")
-            conv = "n/a" if halving is None else (
-                f"{100 * halving:.2g} %" + ("" if halving <= CONVERGED else " (not converged)"))
-            eso = ("-" if "eso_step_max_error_N" not in r else
-                   f"{r['eso_step_max_error_N']:.0f} / {r['eso_sine_max_error_N']:.0f}")
+            conv = (
+                "n/a"
+                if halving is None
+                else (
+                    f"{100 * halving:.2g} %" + ("" if halving <= CONVERGED else " (not converged)")
+                )
+            )
+            eso = (
+                "-"
+                if "eso_step_max_error_N" not in r
+                else f"{r['eso_step_max_error_N']:.0f} / {r['eso_sine_max_error_N']:.0f}"
+            )
             peso = r.get("paper_eso_N", "-")
             lines.append(
                 f"| {r['controller']} | {r['scenario']} | {r['method']}, {r['dt']:g} | "
                 f"{1e3 * r['max_abs_error_m']:.4g} | {1e3 * paper:.4g} | {verdict} "
-                f"({ratio:.3g}) | {conv} | {eso} | {peso} | {r['wall_s']:.2f} |")
+                f"({ratio:.3g}) | {conv} | {eso} | {peso} | {r['wall_s']:.2f} |"
+            )
         return "\n".join(lines) + "\n"
 
     def to_json(self) -> dict:
-        return {"rows": self.rows, "wall_s": self.wall_s, "converged_threshold": CONVERGED,
-                "paper": {"max_abs_error_m": {f"{c}/{s}": v for (c, s), v in
-                                              PAPER_FIGURES["max_abs_error_m"].items()},
-                          "eso_error_N": {f"{s}/{p}": v for (s, p), v in
-                                          PAPER_FIGURES["eso_error_N"].items()}}}
+        return {
+            "rows": self.rows,
+            "wall_s": self.wall_s,
+            "converged_threshold": CONVERGED,
+            "paper": {
+                "max_abs_error_m": {
+                    f"{c}/{s}": v for (c, s), v in PAPER_FIGURES["max_abs_error_m"].items()
+                },
+                "eso_error_N": {
+                    f"{s}/{p}": v for (s, p), v in PAPER_FIGURES["eso_error_N"].items()
+                },
+            },
+        }
 
 
 def _paper_eso(scenario: str) -> str:
     figs = PAPER_FIGURES["eso_error_N"]
-    parts = [f"{figs[(scenario, k)]:.0f}" if (scenario, k) in figs else "-" for k in ("step", "sine")]
+    parts = [
+        f"{figs[(scenario, k)]:.0f}" if (scenario, k) in figs else "-" for k in ("step", "sine")
+    ]
     return " / ".join(parts)
 
 
@@ -159,20 +178,32 @@ def reproduce(
     rows, results = [], {}
     for spec in runs:
         sim = Simulator(spec.controller, dt=spec.dt, method=spec.method)
-        half = Simulator(spec.controller, dt=spec.dt / 2, method=spec.method) \
-            if halving and spec.method != "cvodes" else None
+        half = (
+            Simulator(spec.controller, dt=spec.dt / 2, method=spec.method)
+            if halving and spec.method != "cvodes"
+            else None
+        )
         gains = sim.loop.controller.default_gains()
         for name in scenarios:
             sc = load_scenario(name)
             if progress and sys.stderr.isatty():
                 print(f"reproduce: {spec.controller} / {name} ...", file=sys.stderr, flush=True)
             res = sim.run(plant, gains, sc, duration=duration)
-            row = {"controller": spec.controller, "scenario": name, "method": spec.method,
-                   "dt": spec.dt, "status": res.status, "message": res.message, **res.metrics,
-                   "wall_s": res.info["wall_s"], "compile_s": sim.compile_s,
-                   "steps": res.info["steps"], "duration": res.info["duration"],
-                   "paper_max_abs_error_m": PAPER_FIGURES["max_abs_error_m"][(spec.paper_key, name)],
-                   "gains": gains.to_dict()}
+            row = {
+                "controller": spec.controller,
+                "scenario": name,
+                "method": spec.method,
+                "dt": spec.dt,
+                "status": res.status,
+                "message": res.message,
+                **res.metrics,
+                "wall_s": res.info["wall_s"],
+                "compile_s": sim.compile_s,
+                "steps": res.info["steps"],
+                "duration": res.info["duration"],
+                "paper_max_abs_error_m": PAPER_FIGURES["max_abs_error_m"][(spec.paper_key, name)],
+                "gains": gains.to_dict(),
+            }
             row.update(eso_metrics(res, sc.load_step_start, sc.load_sine_start))
             if "eso_max_error_N" in row:
                 row["paper_eso_N"] = _paper_eso(name)
@@ -198,20 +229,26 @@ def reproduce(
 
 
 def _markdown(repro: Reproduction) -> str:
-    return ("# Reproduction of the paper's simulation results\n\n"
-            "Generated by `ehopt reproduce`. Paper figures from section 3 of the paper; the ESO "
-            "columns give the largest |m (d1_hat - d1)| during the step load (5-15 s) and the "
-            "sinusoidal load (from 15 s). 'change at dt/2' is the relative change of the maximum "
-            f"error when the step is halved (converged below {100 * CONVERGED:g} %).\n\n"
-            + repro.table_markdown()
-            + f"\nTotal wall time {repro.wall_s:.1f} s.\n")
+    return (
+        "# Reproduction of the paper's simulation results\n\n"
+        "Generated by `ehopt reproduce`. Paper figures from section 3 of the paper; the ESO "
+        "columns give the largest |m (d1_hat - d1)| during the step load (5-15 s) and the "
+        "sinusoidal load (from 15 s). 'change at dt/2' is the relative change of the maximum "
+        f"error when the step is halved (converged below {100 * CONVERGED:g} %).\n\n"
+        + repro.table_markdown()
+        + f"\nTotal wall time {repro.wall_s:.1f} s.\n"
+    )
 
 
 def _figures(results: dict, folder: Path) -> list[Path]:
     from .plotting import plot_eso, plot_tracking, save_figure
 
-    numbers = {("pid", "low-speed"): 5, ("pid", "high-speed"): 8, ("rbf", "low-speed"): 6,
-               ("rbf", "high-speed"): 9}
+    numbers = {
+        ("pid", "low-speed"): 5,
+        ("pid", "high-speed"): 8,
+        ("rbf", "low-speed"): 6,
+        ("rbf", "high-speed"): 9,
+    }
     files = []
     for (ctrl, scen), res in results.items():
         fig_no = numbers[("pid" if ctrl == "pid" else "rbf", scen)]
@@ -219,7 +256,10 @@ def _figures(results: dict, folder: Path) -> list[Path]:
     for scen, fig_no in (("low-speed", 7), ("high-speed", 10)):
         for ctrl in ("rbfsmeso-corrected", "rbfsmeso"):
             if (ctrl, scen) in results:
-                files.append(save_figure(plot_eso(results[(ctrl, scen)]),
-                                         folder / f"fig{fig_no}_eso_{scen}.png"))
+                files.append(
+                    save_figure(
+                        plot_eso(results[(ctrl, scen)]), folder / f"fig{fig_no}_eso_{scen}.png"
+                    )
+                )
                 break
     return files

@@ -18,8 +18,11 @@ __all__ = ["SimulationResult", "tracking_metrics"]
 def tracking_metrics(error: np.ndarray, u: np.ndarray) -> dict[str, float]:
     """``max_abs_error_m``, ``rms_error_m`` and ``max_abs_u`` of recorded signals."""
     if error.size == 0:
-        return {"max_abs_error_m": float("nan"), "rms_error_m": float("nan"),
-                "max_abs_u": float("nan")}
+        return {
+            "max_abs_error_m": float("nan"),
+            "rms_error_m": float("nan"),
+            "max_abs_u": float("nan"),
+        }
     return {
         "max_abs_error_m": float(np.max(np.abs(error))),
         "rms_error_m": float(np.sqrt(np.mean(error**2))),
@@ -71,8 +74,10 @@ class SimulationResult:
             return self.states[:, self.state_names.index(name)]
         if name in self.output_names:
             return self.outputs[:, self.output_names.index(name)]
-        raise KeyError(f"{name!r} is not a signal; signals: t, "
-                       f"{', '.join(self.state_names + self.output_names)}")
+        raise KeyError(
+            f"{name!r} is not a signal; signals: t, "
+            f"{', '.join(self.state_names + self.output_names)}"
+        )
 
     def summary(self) -> dict:
         """JSON-ready summary: info, metrics, status and message."""
@@ -112,10 +117,17 @@ class SimulationResult:
     def load_npz(cls, path: str | os.PathLike) -> SimulationResult:
         """Read a result written by :meth:`save_npz`."""
         with np.load(path, allow_pickle=False) as data:
-            return cls(str(data["status"]), str(data["message"]), data["t"], data["states"],
-                       data["outputs"], tuple(str(s) for s in data["state_names"]),
-                       tuple(str(s) for s in data["output_names"]),
-                       json.loads(str(data["metrics"])), json.loads(str(data["info"])))
+            return cls(
+                str(data["status"]),
+                str(data["message"]),
+                data["t"],
+                data["states"],
+                data["outputs"],
+                tuple(str(s) for s in data["state_names"]),
+                tuple(str(s) for s in data["output_names"]),
+                json.loads(str(data["metrics"])),
+                json.loads(str(data["info"])),
+            )
 
 
 def _json_default(obj):

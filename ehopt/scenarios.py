@@ -63,7 +63,9 @@ class Scenario(Record):
     """Start time t_w of the sinusoidal load [s]."""
     load_sign: float = quantity(-1.0, "-", lo=-1.0, hi=1.0, why="load pushes the rod in")
     """Direction of the load: f = load_sign * f_d; -1 or +1 [-]."""
-    duration: float = quantity(20.0, "s", lo=0.0, lo_open=True, why="covers the sine load from 15 s")
+    duration: float = quantity(
+        20.0, "s", lo=0.0, lo_open=True, why="covers the sine load from 15 s"
+    )
     """Default simulated duration [s]."""
 
     def _check(self) -> None:
@@ -119,8 +121,9 @@ class ScenarioSignals:
 
     def functions(self) -> tuple[ca.Function, ca.Function]:
         """``reference(t, p) -> [x1d..x1d'''']`` (5x1) and ``load(t, p) -> f_d`` Functions."""
-        ref = ca.Function("reference", [self.t, self.p], [ca.vertcat(*self.reference)], ["t", "p"],
-                          ["x1d"])
+        ref = ca.Function(
+            "reference", [self.t, self.p], [ca.vertcat(*self.reference)], ["t", "p"], ["x1d"]
+        )
         load = ca.Function("load", [self.t, self.p], [self.load], ["t", "p"], ["f_d"])
         return ref, load
 
@@ -147,5 +150,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     if not (text.endswith(".toml") or path.exists()):
         path = _data_dir() / f"{text}.toml"
         if not path.exists():
-            raise InputError("scenario", text, f"one of {', '.join(scenario_names())} or a .toml file")
+            raise InputError(
+                "scenario", text, f"one of {', '.join(scenario_names())} or a .toml file"
+            )
     return Scenario.from_toml(path, defaults=Scenario(name=path.stem))

@@ -33,8 +33,12 @@ __all__ = ["Simulator", "simulate"]
 
 
 def _positive(name: str, value: float, unit: str = "s") -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-            or value <= 0:
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or not math.isfinite(value)
+        or value <= 0
+    ):
         raise InputError(name, value, f"a finite number > 0 {unit}")
     return float(value)
 
@@ -119,8 +123,12 @@ class Simulator:
         ode = ca.substitute(sym["xdot"], sym["t"], t0 + s)
         dae = {"x": sym["x"], "t": s, "p": ca.vertcat(sym["p"], t0), "ode": ode}
         grid = self.output_dt * np.arange(1, self.chunk + 1)
-        opts = {"abstol": self.atol, "reltol": self.rtol, "max_step_size": self.dt,
-                "max_num_steps": 10**7}
+        opts = {
+            "abstol": self.atol,
+            "reltol": self.rtol,
+            "max_step_size": self.dt,
+            "max_num_steps": 10**7,
+        }
         return ca.integrator("cvodes_chunk", "cvodes", dae, 0.0, grid, opts)
 
     # -- running -----------------------------------------------------------------------------------
@@ -166,12 +174,18 @@ class Simulator:
         """
         duration = scenario.duration if duration is None else _positive("duration", duration)
         p = self.loop.pack(plant, gains, scenario, nominal)
-        x = self.loop.initial_state(plant, gains, scenario, nominal) if x0 is None else \
-            np.asarray(x0, dtype=float)
+        x = (
+            self.loop.initial_state(plant, gains, scenario, nominal)
+            if x0 is None
+            else np.asarray(x0, dtype=float)
+        )
         if x.shape != (self.loop.n_states,):
             raise InputError("x0", x.shape, f"a vector of {self.loop.n_states} states")
-        tol = 0.01 * (plant.supply_pressure - plant.return_pressure) if pressure_tolerance is None \
+        tol = (
+            0.01 * (plant.supply_pressure - plant.return_pressure)
+            if pressure_tolerance is None
             else pressure_tolerance
+        )
         p_lo, p_hi = plant.return_pressure - tol, plant.supply_pressure + tol
 
         n_out = max(1, math.ceil(duration / self.output_dt - 1e-9))
@@ -234,7 +248,8 @@ class Simulator:
         X = np.asarray(sol["xf"])
         Y = np.asarray(self._out_map.map(X.shape[1])(X, (T + self.output_dt)[None, :], p))
         self._cvodes_steps = getattr(self, "_cvodes_steps", 0) + int(
-            self._integrator.stats().get("nsteps", 0) or 0)
+            self._integrator.stats().get("nsteps", 0) or 0
+        )
         return X.T, Y.T
 
 
@@ -254,11 +269,17 @@ def _first_violation(X: np.ndarray, names: tuple[str, ...], p_lo: float, p_hi: f
     for name, col in (("p1", i1), ("p2", i2)):
         val = X[k, col]
         if val < p_lo:
-            return k, f"pressure {name} = {val:.4g} Pa fell below the return pressure (range " \
-                      f"[{p_lo:.4g}, {p_hi:.4g}] Pa with tolerance)"
+            return (
+                k,
+                f"pressure {name} = {val:.4g} Pa fell below the return pressure (range "
+                f"[{p_lo:.4g}, {p_hi:.4g}] Pa with tolerance)",
+            )
         if val > p_hi:
-            return k, f"pressure {name} = {val:.4g} Pa rose above the supply pressure (range " \
-                      f"[{p_lo:.4g}, {p_hi:.4g}] Pa with tolerance)"
+            return (
+                k,
+                f"pressure {name} = {val:.4g} Pa rose above the supply pressure (range "
+                f"[{p_lo:.4g}, {p_hi:.4g}] Pa with tolerance)",
+            )
     return k, "invalid state"  # pragma: no cover - one of the branches above always applies
 
 

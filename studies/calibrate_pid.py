@@ -102,13 +102,15 @@ class MaxErrors:
 
 
 class ConstraintCallback(ca.Callback):
-    """Simulated constraints (log-ratios, hydraulic real parts) as a CasADi Function (FD derivatives)."""
+    """Simulated constraints (log-ratios, hydraulic real parts) as a CasADi Function (FD)."""
 
     def __init__(self, model: MaxErrors):
         ca.Callback.__init__(self)
         self.model = model
-        self.construct("pid_fit_residuals", {"enable_fd": True, "fd_method": "central",
-                                             "fd_options": {"h": 2e-3}})
+        self.construct(
+            "pid_fit_residuals",
+            {"enable_fd": True, "fd_method": "central", "fd_options": {"h": 2e-3}},
+        )
 
     def get_n_in(self):
         return 1
@@ -137,23 +139,41 @@ def fit(model: MaxErrors, z0: np.ndarray, max_iter: int) -> dict:
     z = ca.MX.sym("z", 2)
     w, ct = ca.exp(z[0]), ca.exp(z[1])
     ku = math.sqrt(2) * base.discharge_coefficient / math.sqrt(base.density) * base.spool_gain * w
-    kv = model.gains.kp * ku * math.sqrt(0.5 * (base.supply_pressure - base.return_pressure)) / base.area
+    kv = (
+        model.gains.kp
+        * ku
+        * math.sqrt(0.5 * (base.supply_pressure - base.return_pressure))
+        / base.area
+    )
     damping = 4 * ct * base.bulk_modulus / (base.volume_1 + base.volume_2)
     simulated = ConstraintCallback(model)
     nlp = {"x": z, "f": z[1], "g": ca.vertcat(damping - STABILITY_MARGIN * kv, simulated(z))}
-    opts = {"ipopt.max_iter": max_iter, "ipopt.print_level": 0, "print_time": False,
-            "ipopt.hessian_approximation": "limited-memory", "ipopt.tol": 1e-6,
-            "ipopt.acceptable_tol": 1e-4}
+    opts = {
+        "ipopt.max_iter": max_iter,
+        "ipopt.print_level": 0,
+        "print_time": False,
+        "ipopt.hessian_approximation": "limited-memory",
+        "ipopt.tol": 1e-6,
+        "ipopt.acceptable_tol": 1e-4,
+    }
     solver = ca.nlpsol("pid_calibration", "ipopt", nlp, opts)
     start = time.perf_counter()
     tol = math.log(FIT_TOLERANCE)
-    sol = solver(x0=z0, lbg=[0.0, -tol, -tol, -ca.inf, -ca.inf],
-                 ubg=[ca.inf, tol, tol, -MODE_DECAY, -MODE_DECAY], lbx=[math.log(5e-3), math.log(1e-12)],
-                 ubx=[math.log(0.2), math.log(1e-9)])
+    sol = solver(
+        x0=z0,
+        lbg=[0.0, -tol, -tol, -ca.inf, -ca.inf],
+        ubg=[ca.inf, tol, tol, -MODE_DECAY, -MODE_DECAY],
+        lbx=[math.log(5e-3), math.log(1e-12)],
+        ubx=[math.log(0.2), math.log(1e-9)],
+    )
     stats = solver.stats()
-    return {"z": np.asarray(sol["x"]).ravel(), "log_leakage": float(sol["f"]),
-            "ipopt_status": stats["return_status"], "iterations": stats["iter_count"],
-            "wall_s": time.perf_counter() - start}
+    return {
+        "z": np.asarray(sol["x"]).ravel(),
+        "log_leakage": float(sol["f"]),
+        "ipopt_status": stats["return_status"],
+        "iterations": stats["iter_count"],
+        "wall_s": time.perf_counter() - start,
+    }
 
 
 def grid_map(model: MaxErrors, ws, cts) -> dict:
@@ -164,8 +184,14 @@ def grid_map(model: MaxErrors, ws, cts) -> dict:
             z = [math.log(w), math.log(ct)]
             e = model.errors(z)
             P = model.plant(z)
-            rows.append({"area_gradient": w, "leakage": ct, **{f"{k}_m": v for k, v in e.items()},
-                         "damping_over_kv": leakage_damping(P) / velocity_gain(P, model.gains.kp)})
+            rows.append(
+                {
+                    "area_gradient": w,
+                    "leakage": ct,
+                    **{f"{k}_m": v for k, v in e.items()},
+                    "damping_over_kv": leakage_damping(P) / velocity_gain(P, model.gains.kp),
+                }
+            )
     return {"rows": rows}
 
 
@@ -177,18 +203,46 @@ def plot_map(grid: dict, fitted: PlantParams, path: Path) -> None:
     cts = sorted({r["leakage"] for r in rows})
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for ax, name in zip(axes, PAPER_PID_MAX_ERROR):
-        Z = np.array([[next(r for r in rows if r["area_gradient"] == w and r["leakage"] == c)
-                       [f"{name}_m"] for w in ws] for c in cts]) * 1e3
-        M = np.array([[next(r for r in rows if r["area_gradient"] == w and r["leakage"] == c)
-                       ["damping_over_kv"] for w in ws] for c in cts])
-        pc = ax.pcolormesh(np.array(ws) * 1e3, np.array(cts) * 1e11, np.log10(Z), shading="auto",
-                           cmap="viridis")
+        Z = (
+            np.array(
+                [
+                    [
+                        next(r for r in rows if r["area_gradient"] == w and r["leakage"] == c)[
+                            f"{name}_m"
+                        ]
+                        for w in ws
+                    ]
+                    for c in cts
+                ]
+            )
+            * 1e3
+        )
+        M = np.array(
+            [
+                [
+                    next(r for r in rows if r["area_gradient"] == w and r["leakage"] == c)[
+                        "damping_over_kv"
+                    ]
+                    for w in ws
+                ]
+                for c in cts
+            ]
+        )
+        pc = ax.pcolormesh(
+            np.array(ws) * 1e3, np.array(cts) * 1e11, np.log10(Z), shading="auto", cmap="viridis"
+        )
         fig.colorbar(pc, ax=ax, label="log10 max |e| [mm]")
-        cs = ax.contour(np.array(ws) * 1e3, np.array(cts) * 1e11, Z,
-                        levels=[PAPER_PID_MAX_ERROR[name] * 1e3], colors="w")
+        cs = ax.contour(
+            np.array(ws) * 1e3,
+            np.array(cts) * 1e11,
+            Z,
+            levels=[PAPER_PID_MAX_ERROR[name] * 1e3],
+            colors="w",
+        )
         ax.clabel(cs, fmt="paper %.2f mm")
-        ax.contour(np.array(ws) * 1e3, np.array(cts) * 1e11, M, levels=[1.0], colors="r",
-                   linestyles="--")
+        ax.contour(
+            np.array(ws) * 1e3, np.array(cts) * 1e11, M, levels=[1.0], colors="r", linestyles="--"
+        )
         ax.plot(fitted.area_gradient * 1e3, fitted.leakage * 1e11, "r*", ms=14)
         ax.set_xlabel("area gradient w [mm]")
         ax.set_ylabel("leakage Ct [1e-11 m^3/(s Pa)]")
@@ -221,7 +275,9 @@ def main(argv=None) -> int:
     sim_fine = Simulator("pid", dt=1e-5 if not args.short else 1e-4)
     for name, sc in model.scenarios.items():
         r = sim_fine.run(fitted, model.gains, sc)
-        spec = frozen_spectrum(sim_fine.loop, r, sim_fine.loop.pack(fitted, model.gains, sc), every=4)
+        spec = frozen_spectrum(
+            sim_fine.loop, r, sim_fine.loop.pack(fitted, model.gains, sc), every=4
+        )
         checks[name] = {
             "max_abs_error_m": r.metrics["max_abs_error_m"],
             "paper_m": PAPER_PID_MAX_ERROR[name],
@@ -231,6 +287,14 @@ def main(argv=None) -> int:
             "hydraulic_mode_unstable_fraction": spec.unstable_fraction,
             "p1_range_Pa": [float(r["p1"].min()), float(r["p1"].max())],
             "p2_range_Pa": [float(r["p2"].min()), float(r["p2"].max())],
+        }
+    # the calibration must not rest on the friction model: repeat with no and with 4x friction
+    friction = {}
+    for amplitude in (0.0, 2000.0):
+        varied = fitted.replace(friction_amplitude=amplitude)
+        friction[f"{amplitude:g} N"] = {
+            name: model.sim.run(varied, model.gains, sc).metrics["max_abs_error_m"]
+            for name, sc in model.scenarios.items()
         }
     report = {
         "fitted": {"area_gradient": fitted.area_gradient, "leakage": fitted.leakage},
@@ -242,24 +306,38 @@ def main(argv=None) -> int:
         "leakage_damping_per_s": leakage_damping(fitted),
         "hydraulic_frequency_rad_s": fitted.hydraulic_frequency,
         "checks": checks,
+        "friction_sensitivity_m": friction,
         "grid": grid["rows"],
         "short": args.short,
     }
     atomic_write_text(args.out / "pid_calibration.json", json.dumps(report, indent=2))
     lines = [
-        "# PID calibration", "",
+        "# PID calibration",
+        "",
         f"Fitted area gradient w = {fitted.area_gradient:.5g} m, leakage Ct = {fitted.leakage:.4g} "
         f"m^3/(s Pa) (IPOPT: {result['ipopt_status']}, {result['iterations']} iterations, "
-        f"{model.evaluations} simulations).", "",
+        f"{model.evaluations} simulations).",
+        "",
         f"Velocity gain Kv = {report['velocity_gain_per_s']:.1f} 1/s; leakage damping "
         f"4 Ct beta/Vt = {report['leakage_damping_per_s']:.1f} 1/s; omega_h = "
-        f"{fitted.hydraulic_frequency:.0f} rad/s.", "",
-        "| scenario | simulated max e [mm] | paper [mm] | ratio | dt [s] | worst Re(hydraulic) [1/s] |",
+        f"{fitted.hydraulic_frequency:.0f} rad/s.",
+        "",
+        "| scenario | simulated max e [mm] | paper [mm] | ratio | dt [s] "
+        "| worst Re(hydraulic) [1/s] |",
         "|---|---|---|---|---|---|",
     ]
     for name, c in checks.items():
-        lines.append(f"| {name} | {c['max_abs_error_m'] * 1e3:.4f} | {c['paper_m'] * 1e3:.2f} | "
-                     f"{c['ratio']:.3f} | {c['dt']:g} | {c['hydraulic_mode_max_real_per_s']:.1f} |")
+        lines.append(
+            f"| {name} | {c['max_abs_error_m'] * 1e3:.4f} | {c['paper_m'] * 1e3:.2f} | "
+            f"{c['ratio']:.3f} | {c['dt']:g} | {c['hydraulic_mode_max_real_per_s']:.1f} |"
+        )
+    base = {name: c["max_abs_error_m"] for name, c in checks.items()}
+    for label, errs in friction.items():
+        change = max(abs(errs[n] / base[n] - 1) for n in base)
+        lines.append(
+            f"\nWith friction amplitude {label} instead of {fitted.friction_amplitude:g} N "
+            f"the maximum errors change by at most {100 * change:.2g} %."
+        )
     atomic_write_text(args.out / "pid_calibration.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

@@ -32,8 +32,13 @@ import numpy as np
 
 from ehopt import PlantParams, Simulator, load_scenario
 from ehopt.controllers import CorrectedGains, RBFSMESOGains
-from ehopt.controllers.rbf import (RBFBasis, RBFLayout, _fit_states, initial_weights,
-                                   nominal_g_reference)
+from ehopt.controllers.rbf import (
+    RBFBasis,
+    RBFLayout,
+    _fit_states,
+    initial_weights,
+    nominal_g_reference,
+)
 from ehopt.observer import error_bound
 from ehopt.plant import build_plant
 from ehopt.records import atomic_write_text

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from ehopt import InputError, PlantParams
 from ehopt.controllers import CorrectedGains, PIDGains, RBFSMESOGains
 from ehopt.controllers.rbf import RBFLayout
-from ehopt.records import describe_range, read_toml, toml_dumps
+from ehopt.records import describe_range, toml_dumps
 from ehopt.scenarios import Scenario
 
 RECORDS = [PlantParams, PIDGains, RBFSMESOGains, CorrectedGains, RBFLayout, Scenario]
@@ -28,7 +28,12 @@ def test_defaults_validate_and_carry_units_and_justifications():
 def test_table_1_values():
     p = PlantParams()
     assert (p.area, p.volume_1, p.mass, p.viscous_damping, p.density) == (
-        0.01, 0.00124, 2000.0, 95.0, 850.0)
+        0.01,
+        0.00124,
+        2000.0,
+        95.0,
+        850.0,
+    )
 
 
 @pytest.mark.parametrize(
@@ -52,8 +57,10 @@ def test_bad_values_are_rejected_with_field_value_and_range(field, value, needle
 
 
 def test_supply_must_exceed_return_pressure():
-    with pytest.raises(InputError, match="plant.supply_pressure: got 1000000.0, expected a pressure "
-                                         "above return_pressure"):
+    with pytest.raises(
+        InputError,
+        match="plant.supply_pressure: got 1000000.0, expected a pressure above return_pressure",
+    ):
         PlantParams(supply_pressure=1e6, return_pressure=2e6)
     with pytest.raises(InputError):
         PlantParams(supply_pressure=1e6, return_pressure=1e6)
@@ -62,8 +69,11 @@ def test_supply_must_exceed_return_pressure():
 def test_unknown_key_lists_valid_keys(tmp_path):
     path = tmp_path / "p.toml"
     path.write_text("[plant]\nmas = 3.0\n")
-    with pytest.raises(InputError, match=r"plant.mas: got 3.0, expected no such key; valid keys: "
-                                         r"area, volume_1"):
+    with pytest.raises(
+        InputError,
+        match=r"plant.mas: got 3.0, expected no such key; valid keys: "
+        r"area, volume_1",
+    ):
         PlantParams.from_toml(path)
 
 
@@ -104,8 +114,14 @@ def test_save_load_round_trip_is_exact(tmp_path):
 def _positive_floats(meta):
     lo = meta["lo"] if meta["lo"] is not None else -1e12
     hi = meta["hi"] if meta["hi"] is not None else 1e12
-    return st.floats(min_value=lo, max_value=hi, allow_nan=False, allow_infinity=False,
-                     exclude_min=meta["lo_open"], exclude_max=meta["hi_open"])
+    return st.floats(
+        min_value=lo,
+        max_value=hi,
+        allow_nan=False,
+        allow_infinity=False,
+        exclude_min=meta["lo_open"],
+        exclude_max=meta["hi_open"],
+    )
 
 
 @settings(max_examples=60, deadline=None)
@@ -133,8 +149,11 @@ keys = st.text(min_size=1, max_size=12)
 
 
 @settings(max_examples=150, deadline=None)
-@given(st.dictionaries(keys, st.one_of(scalars, st.dictionaries(keys, scalars, max_size=4)),
-                       max_size=6))
+@given(
+    st.dictionaries(
+        keys, st.one_of(scalars, st.dictionaries(keys, scalars, max_size=4)), max_size=6
+    )
+)
 def test_toml_writer_round_trips_through_tomllib(table):
     import tomllib
 

@@ -12,10 +12,16 @@ def test_short_pipeline_writes_table_json_and_figures(tmp_path):
     repro = reproduce(tmp_path, duration=0.3)
     assert len(repro.rows) == 6
     names = {p.name for p in tmp_path.iterdir()}
-    assert {"reproduction.md", "reproduction.json", "fig5_pid_low-speed.png",
-            "fig6_rbfsmeso-corrected_low-speed.png", "fig7_eso_low-speed.png",
-            "fig8_pid_high-speed.png", "fig9_rbfsmeso_high-speed.png",
-            "fig10_eso_high-speed.png"} <= names
+    assert {
+        "reproduction.md",
+        "reproduction.json",
+        "fig5_pid_low-speed.png",
+        "fig6_rbfsmeso-corrected_low-speed.png",
+        "fig7_eso_low-speed.png",
+        "fig8_pid_high-speed.png",
+        "fig9_rbfsmeso_high-speed.png",
+        "fig10_eso_high-speed.png",
+    } <= names
     data = json.loads((tmp_path / "reproduction.json").read_text())
     assert {r["controller"] for r in data["rows"]} == {"pid", "rbfsmeso", "rbfsmeso-corrected"}
     assert all("halving_rel_change" in r for r in data["rows"])
@@ -36,7 +42,10 @@ def test_pid_lands_near_the_paper_and_the_corrected_law_beats_it(tmp_path):
         rbf = rows[("rbfsmeso-corrected", scen)]
         assert rbf["max_abs_error_m"] <= PAPER_FIGURES["max_abs_error_m"][("rbfsmeso", scen)]
         assert rbf["status"] == "ok"
-    low, high = rows[("rbfsmeso-corrected", "low-speed")], rows[("rbfsmeso-corrected", "high-speed")]
+    low, high = (
+        rows[("rbfsmeso-corrected", "low-speed")],
+        rows[("rbfsmeso-corrected", "high-speed")],
+    )
     assert low["eso_step_max_error_N"] <= 50 and low["eso_sine_max_error_N"] <= 120
     assert high["eso_sine_max_error_N"] <= 666
 
@@ -44,8 +53,13 @@ def test_pid_lands_near_the_paper_and_the_corrected_law_beats_it(tmp_path):
 def test_paper_faithful_law_with_rk4_at_its_step(tmp_path):
     """The paper's law at 5e-6 s (explicit RK4): at or below the paper, but the maximum error
     still moves under step halving (discrete chattering of atan(K2 s2))."""
-    repro = reproduce(None, runs=[RunSpec("rbfsmeso", "rk4", 5e-6)], plots=False,
-                      scenarios=("low-speed",), duration=4.0)
+    repro = reproduce(
+        None,
+        runs=[RunSpec("rbfsmeso", "rk4", 5e-6)],
+        plots=False,
+        scenarios=("low-speed",),
+        duration=4.0,
+    )
     row = repro.rows[0]
     assert row["status"] == "ok"
     assert row["max_abs_error_m"] <= PAPER_FIGURES["max_abs_error_m"][("rbfsmeso", "low-speed")]
@@ -54,8 +68,9 @@ def test_paper_faithful_law_with_rk4_at_its_step(tmp_path):
 
 @pytest.mark.slow
 def test_paper_faithful_law_with_cvodes_low_speed():
-    repro = reproduce(None, runs=default_runs(stiff=True)[1:2], plots=False,
-                      scenarios=("low-speed",))
+    repro = reproduce(
+        None, runs=default_runs(stiff=True)[1:2], plots=False, scenarios=("low-speed",)
+    )
     row = repro.rows[0]
     assert row["status"] == "ok"
     assert row["max_abs_error_m"] <= PAPER_FIGURES["max_abs_error_m"][("rbfsmeso", "low-speed")]

@@ -40,8 +40,15 @@ from ..records import Record, quantity
 from .base import ControlContext, ControlLaw, Controller, register
 from .rbf import RBFBasis, RBFLayout, initial_weights, nominal_g_reference
 
-__all__ = ["RBFSMESOGains", "CorrectedGains", "BacksteppingTerms", "derive_backstepping",
-           "RBFSMESO", "RBFSMESOCorrected", "RBFSMESOPrinted"]
+__all__ = [
+    "RBFSMESOGains",
+    "CorrectedGains",
+    "BacksteppingTerms",
+    "derive_backstepping",
+    "RBFSMESO",
+    "RBFSMESOCorrected",
+    "RBFSMESOPrinted",
+]
 
 
 @dataclass(frozen=True)
@@ -70,14 +77,21 @@ class RBFSMESOGains(Record):
     """Slope of the switching term atan(K2 s2) [1/N]."""
     mu: float = quantity(50.0, "1/s", lo=0.0, why="chosen: linear part of the s1 reaching law")
     """Linear gain of the s1 loop (eq. 18) [1/s]."""
-    eta1: float = quantity(3.0, "m/s^2", lo=0.0,
-                           why="chosen: 20x the ESO error bound (eq. 24); sets the s1 bandwidth")
+    eta1: float = quantity(
+        3.0, "m/s^2", lo=0.0, why="chosen: 20x the ESO error bound (eq. 24); sets the s1 bandwidth"
+    )
     """Switching gain of the s1 loop [m/s^2]."""
-    eta2: float = quantity(3.5e7, "N/s", lo=0.0,
-                           why="chosen: eq. (40), eta2 pi/2 >= |eps_f| + |eps_g| u_max + |delta|")
+    eta2: float = quantity(
+        3.5e7, "N/s", lo=0.0, why="chosen: eq. (40), eta2 pi/2 >= |eps_f| + |eps_g| u_max + |delta|"
+    )
     """Switching gain of the s2 loop [N/s]."""
-    omega_e: float = quantity(2000.0, "rad/s", lo=0.0, lo_open=True,
-                              why="chosen: ESO errors below the paper's 50/120/666 N")
+    omega_e: float = quantity(
+        2000.0,
+        "rad/s",
+        lo=0.0,
+        lo_open=True,
+        why="chosen: ESO errors below the paper's 50/120/666 N",
+    )
     """ESO bandwidth omega_e [rad/s]."""
 
 
@@ -85,16 +99,23 @@ class RBFSMESOGains(Record):
 class CorrectedGains(RBFSMESOGains):
     """Gains of the corrected law: rescaled K2, a linear s2 term and stronger step-1 gains."""
 
-    K2: float = quantity(0.01, "1/N", lo=0.0, lo_open=True,
-                         why="rescaled: boundary layer of 100 N instead of 1 mN")
+    K2: float = quantity(
+        0.01, "1/N", lo=0.0, lo_open=True, why="rescaled: boundary layer of 100 N instead of 1 mN"
+    )
     """Slope of the switching term (2/pi) atan(K2 s2) [1/N]."""
-    eta2: float = quantity(2.0e6, "N/s", lo=0.0,
-                           why="chosen: 3x the alpha-dot error (d alpha/d x2) d1~ ~ 6e5 N/s")
+    eta2: float = quantity(
+        2.0e6, "N/s", lo=0.0, why="chosen: 3x the alpha-dot error (d alpha/d x2) d1~ ~ 6e5 N/s"
+    )
     """Switching gain of the s2 loop [N/s]."""
     mu2: float = quantity(3000.0, "1/s", lo=0.0, why="chosen: s2 loop faster than the s1 loop")
     """Linear gain of the s2 loop [1/s]."""
-    rho_s2: float = quantity(1e-13, "s^2/kg^2", lo=0.0, lo_open=True,
-                             why="makes s2^2 (N^2) commensurate with s1^2 (m^2/s^2) in V")
+    rho_s2: float = quantity(
+        1e-13,
+        "s^2/kg^2",
+        lo=0.0,
+        lo_open=True,
+        why="makes s2^2 (N^2) commensurate with s1^2 (m^2/s^2) in V",
+    )
     """Weight of s2^2/2 in V = s1^2/2 + rho s2^2/2; the coupling term is -s1/(rho m) [s^2/kg^2]."""
 
 
@@ -118,8 +139,14 @@ class BacksteppingTerms:
     x2_dot_estimate: ca.SX
 
 
-def derive_backstepping(ctx: ControlContext, G: dict, eso_state: ca.SX, eso_dot: ca.SX,
-                        d1_hat: ca.SX, x2_dot_estimate: ca.SX) -> BacksteppingTerms:
+def derive_backstepping(
+    ctx: ControlContext,
+    G: dict,
+    eso_state: ca.SX,
+    eso_dot: ca.SX,
+    d1_hat: ca.SX,
+    x2_dot_estimate: ca.SX,
+) -> BacksteppingTerms:
     """Derive e1..s2, alpha and alpha-dot (exact, by AD) on the controller's measurements.
 
     Parameters
@@ -146,21 +173,39 @@ def derive_backstepping(ctx: ControlContext, G: dict, eso_state: ca.SX, eso_dot:
     e2_dot = x2_dot_estimate - x2d_dot
     s1 = G["c_e1"] * e1 + e2
     f1 = design_f1(x2, N)
-    alpha = -m * (G["c_e1"] * e1_dot - f1 - x2d_dot + d1_hat + G["mu"] * s1) \
-        - (2 / math.pi) * G["eta1"] * m * ca.atan(G["K1"] * s1)
+    alpha = -m * (G["c_e1"] * e1_dot - f1 - x2d_dot + d1_hat + G["mu"] * s1) - (2 / math.pi) * G[
+        "eta1"
+    ] * m * ca.atan(G["K1"] * s1)
     for i, name in ((2, "p1"), (3, "p2")):
         if ca.depends_on(alpha, x[i]):  # alpha' would need p1', which the controller cannot know
             raise ValueError(f"alpha depends on {name}; alpha-dot would need its derivative")
     deps, rates = _dependencies(ctx, eso_state, eso_dot, x2_dot_estimate)
     alpha_dot = ca.jtimes(alpha, deps, rates)
-    gradient = {"x1": ca.jacobian(alpha, x1), "x2": ca.jacobian(alpha, x2),
-                "eso": ca.jacobian(alpha, eso_state), "t": ca.jacobian(alpha, t)}
+    gradient = {
+        "x1": ca.jacobian(alpha, x1),
+        "x2": ca.jacobian(alpha, x2),
+        "eso": ca.jacobian(alpha, eso_state),
+        "t": ca.jacobian(alpha, t),
+    }
     x3 = N["area"] * (x[2] - x[3])
     e3 = x3 - alpha
     s2 = G["d_e1"] * e1 + G["d_e2"] * e2 + e3
-    return BacksteppingTerms(e1=e1, e1_dot=e1_dot, x2d=x2d, x2d_dot=x2d_dot, e2=e2, e2_dot=e2_dot,
-                             s1=s1, alpha=alpha, alpha_gradient=gradient, alpha_dot=alpha_dot,
-                             x3=x3, e3=e3, s2=s2, x2_dot_estimate=x2_dot_estimate)
+    return BacksteppingTerms(
+        e1=e1,
+        e1_dot=e1_dot,
+        x2d=x2d,
+        x2d_dot=x2d_dot,
+        e2=e2,
+        e2_dot=e2_dot,
+        s1=s1,
+        alpha=alpha,
+        alpha_gradient=gradient,
+        alpha_dot=alpha_dot,
+        x3=x3,
+        e3=e3,
+        s2=s2,
+        x2_dot_estimate=x2_dot_estimate,
+    )
 
 
 def _dependencies(ctx: ControlContext, eso_state, eso_dot, x2_dot):
@@ -213,9 +258,15 @@ class _RBFSMESOBase(Controller):
         if self.corrected:
             # known model structure first, the networks learn what it misses
             f2_hat = design_f2(ctx.x[0], ctx.x[1], bs.x3, N) + ca.dot(wf, h)
-            bracket = -G["d_e1"] * bs.e1_dot - G["d_e2"] * bs.e2_dot + f2_hat + bs.alpha_dot \
-                - G["mu2"] * s2 - (2 / math.pi) * G["eta2"] * ca.atan(G["K2"] * s2) \
+            bracket = (
+                -G["d_e1"] * bs.e1_dot
+                - G["d_e2"] * bs.e2_dot
+                + f2_hat
+                + bs.alpha_dot
+                - G["mu2"] * s2
+                - (2 / math.pi) * G["eta2"] * ca.atan(G["K2"] * s2)
                 - s1 / (G["rho_s2"] * N["mass"])
+            )
             # g_hat > 0, so sign(u) = sign(bracket): the valve direction is known before dividing
             g_model = design_g(bracket, ctx.x[0], ctx.x[2], ctx.x[3], N)
             g_hat = ca.fmax(g_model + ca.dot(wg, h), g_floor)
@@ -224,13 +275,21 @@ class _RBFSMESOBase(Controller):
         else:
             f2_hat = ca.dot(wf, h)
             g_hat = g_floor + ca.dot(ca.fmax(wg, 0), h)
-            bracket = -G["d_e1"] * bs.e1_dot - G["d_e2"] * bs.e2_dot + f2_hat + bs.alpha_dot \
+            bracket = (
+                -G["d_e1"] * bs.e1_dot
+                - G["d_e2"] * bs.e2_dot
+                + f2_hat
+                + bs.alpha_dot
                 - G["eta2"] * ca.atan(G["K2"] * s2)
+            )
             wg_dot = ca.if_else(ca.logic_or(wg > 0, raw_g > 0), raw_g, 0)  # projection W_g >= 0
         u = bracket / g_hat
 
-        names = tuple(eso.names) + tuple(f"w_f2_{j}" for j in range(n)) + \
-            tuple(f"w_g_{j}" for j in range(n))
+        names = (
+            tuple(eso.names)
+            + tuple(f"w_f2_{j}" for j in range(n))
+            + tuple(f"w_g_{j}" for j in range(n))
+        )
         layout, corrected = self.layout, self.corrected
 
         def initial_state(nominal, gains, scenario):
@@ -242,20 +301,49 @@ class _RBFSMESOBase(Controller):
         x2_dot_true, x3_true = ctx.x_dot[1], bs.x3
         d1_true = x2_dot_true - x3_true / N["mass"] + design_f1(ctx.x[1], N)
         outputs = {
-            "s1": s1, "s2": s2, "e3": bs.e3, "alpha": bs.alpha, "alpha_dot": bs.alpha_dot,
+            "s1": s1,
+            "s2": s2,
+            "e3": bs.e3,
+            "alpha": bs.alpha,
+            "alpha_dot": bs.alpha_dot,
             "alpha_dot_true": alpha_dot_along(bs.alpha, ctx, eso.state, eso.state_dot, x2_dot_true),
-            "dalpha_dx2": bs.alpha_gradient["x2"], "d1_hat": eso.d1_hat, "d1": d1_true,
+            "dalpha_dx2": bs.alpha_gradient["x2"],
+            "d1_hat": eso.d1_hat,
+            "d1": d1_true,
             "eso_error_N": N["mass"] * (eso.d1_hat - d1_true),
-            "disturbance_N": N["mass"] * d1_true, "disturbance_estimate_N": N["mass"] * eso.d1_hat,
-            "f2_hat": f2_hat, "f2": design_f2(ctx.x[0], ctx.x[1], x3_true, N), "g_hat": g_hat,
+            "disturbance_N": N["mass"] * d1_true,
+            "disturbance_estimate_N": N["mass"] * eso.d1_hat,
+            "f2_hat": f2_hat,
+            "f2": design_f2(ctx.x[0], ctx.x[1], x3_true, N),
+            "g_hat": g_hat,
         }
         terms = {
-            "e1": bs.e1, "e1_dot": bs.e1_dot, "x2d": bs.x2d, "x2d_dot": bs.x2d_dot, "e2": bs.e2,
-            "e2_dot": bs.e2_dot, "s1": s1, "alpha": bs.alpha, "alpha_dot": bs.alpha_dot,
-            "x3": bs.x3, "e3": bs.e3, "s2": s2, "x2_dot_estimate": bs.x2_dot_estimate,
-            "d1_hat": eso.d1_hat, "eso_state": eso.state, "eso_dot": eso.state_dot, "h": h,
-            "w_f2": wf, "w_g": wg, "f2_hat": f2_hat, "g_hat": g_hat, "bracket": bracket, "u": u,
-            "w_f2_dot": wf_dot, "w_g_dot_raw": raw_g, "w_g_dot": wg_dot,
+            "e1": bs.e1,
+            "e1_dot": bs.e1_dot,
+            "x2d": bs.x2d,
+            "x2d_dot": bs.x2d_dot,
+            "e2": bs.e2,
+            "e2_dot": bs.e2_dot,
+            "s1": s1,
+            "alpha": bs.alpha,
+            "alpha_dot": bs.alpha_dot,
+            "x3": bs.x3,
+            "e3": bs.e3,
+            "s2": s2,
+            "x2_dot_estimate": bs.x2_dot_estimate,
+            "d1_hat": eso.d1_hat,
+            "eso_state": eso.state,
+            "eso_dot": eso.state_dot,
+            "h": h,
+            "w_f2": wf,
+            "w_g": wg,
+            "f2_hat": f2_hat,
+            "g_hat": g_hat,
+            "bracket": bracket,
+            "u": u,
+            "w_f2_dot": wf_dot,
+            "w_g_dot_raw": raw_g,
+            "w_g_dot": wg_dot,
             "alpha_gradient_x2": bs.alpha_gradient["x2"],
         }
         return ControlLaw(

@@ -25,8 +25,14 @@ from ..params import PlantParams
 from ..records import Record
 from ..scenarios import Scenario
 
-__all__ = ["ControlContext", "ControlLaw", "Controller", "register", "get_controller",
-           "controller_names"]
+__all__ = [
+    "ControlContext",
+    "ControlLaw",
+    "Controller",
+    "register",
+    "get_controller",
+    "controller_names",
+]
 
 
 @dataclass(frozen=True)

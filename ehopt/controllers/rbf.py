@@ -43,22 +43,27 @@ class RBFLayout(Record):
     """Centres along x2 [-]."""
     nodes_force: int = quantity(3, "-", lo=1, hi=9, integer=True, why="3 per input: 27 nodes")
     """Centres along x3 [-]."""
-    scale_position: float = quantity(0.02, "m", lo=0.0, lo_open=True,
-                                     why="reference amplitude 15 mm plus margin")
+    scale_position: float = quantity(
+        0.02, "m", lo=0.0, lo_open=True, why="reference amplitude 15 mm plus margin"
+    )
     """x1 mapped to 1 [m]."""
-    scale_velocity: float = quantity(0.15, "m/s", lo=0.0, lo_open=True,
-                                     why="high-speed peak 0.094 m/s, soft-start overshoot")
+    scale_velocity: float = quantity(
+        0.15, "m/s", lo=0.0, lo_open=True, why="high-speed peak 0.094 m/s, soft-start overshoot"
+    )
     """x2 mapped to 1 [m/s]."""
-    scale_force: float = quantity(2.0e5, "N", lo=0.0, lo_open=True,
-                                  why="peak load 150 kN plus inertia and margin")
+    scale_force: float = quantity(
+        2.0e5, "N", lo=0.0, lo_open=True, why="peak load 150 kN plus inertia and margin"
+    )
     """x3 mapped to 1 [N]."""
     width: float = quantity(1.0, "-", lo=0.0, lo_open=True, why="b equal to the grid spacing")
     """Node width b as a multiple of the grid spacing (in scaled units) [-]."""
-    g_floor_fraction: float = quantity(0.2, "-", lo=0.0, hi=1.0, lo_open=True,
-                                       why="g_hat >= 20 % of the nominal g at mid-stroke")
+    g_floor_fraction: float = quantity(
+        0.2, "-", lo=0.0, hi=1.0, lo_open=True, why="g_hat >= 20 % of the nominal g at mid-stroke"
+    )
     """Lower bound of g_hat as a fraction of the nominal g at y = 0, p1 = p2 [-]."""
-    fit_points: int = quantity(11, "-", lo=2, hi=41, integer=True,
-                               why="11^3 samples for the initial least-squares fit")
+    fit_points: int = quantity(
+        11, "-", lo=2, hi=41, integer=True, why="11^3 samples for the initial least-squares fit"
+    )
     """Samples per input of the initial-weight fit [-]."""
 
     @property
@@ -115,7 +120,9 @@ class RBFBasis:
         factors = []
         for i in range(3):
             uniq = np.unique(self.centres[:, i])
-            factors.append({c: ca.exp(-((z[i] - c) ** 2) / (2 * self.widths[i] ** 2)) for c in uniq})
+            factors.append(
+                {c: ca.exp(-((z[i] - c) ** 2) / (2 * self.widths[i] ** 2)) for c in uniq}
+            )
         rows = [factors[0][c[0]] * factors[1][c[1]] * factors[2][c[2]] for c in self.centres]
         return ca.vertcat(*rows)
 
@@ -129,8 +136,13 @@ class RBFBasis:
 def nominal_g_reference(P) -> ca.SX | float:
     """Nominal g at y = 0 and p1 = p2 = (p_s + p_r)/2 [N/(s V)] (works on symbols or numbers)."""
     sqrt = ca.sqrt if isinstance(P["area"], ca.SX) else math.sqrt
-    ku = math.sqrt(2.0) * P["discharge_coefficient"] * P["area_gradient"] / sqrt(P["density"]) * \
-        P["spool_gain"]
+    ku = (
+        math.sqrt(2.0)
+        * P["discharge_coefficient"]
+        * P["area_gradient"]
+        / sqrt(P["density"])
+        * P["spool_gain"]
+    )
     lam = sqrt(0.5 * (P["supply_pressure"] - P["return_pressure"]))
     return P["area"] * P["bulk_modulus"] * ku * lam * (1 / P["volume_1"] + 1 / P["volume_2"])
 

@@ -95,8 +95,14 @@ class _LeafSample:
         return out
 
 
-def branch_and_bound(problem, *, max_boxes: int = 2_000_000, max_seconds: float = 120.0,
-                     batch: int = 4096, progress=None) -> BnBOutcome:
+def branch_and_bound(
+    problem,
+    *,
+    max_boxes: int = 2_000_000,
+    max_seconds: float = 120.0,
+    batch: int = 4096,
+    progress=None,
+) -> BnBOutcome:
     """Prove or refute ``problem`` (a :class:`~ehopt.verify.claims.Problem`) by interval B&B.
 
     Parameters
@@ -120,7 +126,7 @@ def branch_and_bound(problem, *, max_boxes: int = 2_000_000, max_seconds: float 
     width0 = hi0 - lo0
     scale = np.where(width0 > 0, width0, 1.0)
     collapsible = np.zeros(n, dtype=bool)
-    collapsible[problem.n_states:] = True  # inputs: the neighbourhood never depends on them
+    collapsible[problem.n_states :] = True  # inputs: the neighbourhood never depends on them
     if not problem.strict:
         collapsible[:] = True  # a bound claim has no neighbourhood: every variable may collapse
     queue_lo, queue_hi, queue_depth = [lo0[:, None]], [hi0[:, None]], [np.zeros(1, dtype=int)]
@@ -134,8 +140,9 @@ def branch_and_bound(problem, *, max_boxes: int = 2_000_000, max_seconds: float 
         rest_lo, rest_hi = queue_lo + stuck_lo, queue_hi + stuck_hi
         if rest_lo:
             out.remaining_lo, out.remaining_hi = np.hstack(rest_lo), np.hstack(rest_hi)
-            rel = np.where(width0[:, None] > 0,
-                           (out.remaining_hi - out.remaining_lo) / scale[:, None], 1.0)
+            rel = np.where(
+                width0[:, None] > 0, (out.remaining_hi - out.remaining_lo) / scale[:, None], 1.0
+            )
             out.remaining_volume_fraction = float(np.sum(np.prod(rel, axis=0)))
         else:
             out.remaining_lo = out.remaining_hi = np.zeros((n, 0))
@@ -241,8 +248,9 @@ def _split(Gi, lo, hi, scale, width0):
     rel = np.where(width0[:, None] > 0, width / scale[:, None], 0.0)
     # fall back to the widest relative dimension where the smear says nothing useful
     bad = ~np.isfinite(smear).all(axis=0) | (smear.max(axis=0) <= 0)
-    dim = np.where(bad, np.argmax(rel, axis=0), np.argmax(np.where(np.isfinite(smear), smear,
-                                                                   np.inf), axis=0))
+    dim = np.where(
+        bad, np.argmax(rel, axis=0), np.argmax(np.where(np.isfinite(smear), smear, np.inf), axis=0)
+    )
     cols = np.arange(lo.shape[1])
     mid = 0.5 * (lo[dim, cols] + hi[dim, cols])
     tiny = rel.max(axis=0) < _MIN_REL_WIDTH

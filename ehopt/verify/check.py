@@ -23,8 +23,14 @@ from ..errors import InputError
 from ..records import atomic_write_text
 from .claims import Claim, Problem, load_claim
 
-__all__ = ["LEVELS", "VerificationResult", "verify_claim", "certificate_path", "SCHEMA",
-           "EXIT_CODES"]
+__all__ = [
+    "LEVELS",
+    "VerificationResult",
+    "verify_claim",
+    "certificate_path",
+    "SCHEMA",
+    "EXIT_CODES",
+]
 
 LEVELS = ("sample", "search", "sound")
 SCHEMA = "ehopt.certificate/1"
@@ -86,26 +92,50 @@ class VerificationResult:
         p = self.problem
         return {
             "schema": SCHEMA,
-            "claim": {"name": self.claim.name, "file": str(self.claim.path) if self.claim.path
-                      else None, "hash": self.claim.hash, "description": self.claim.description,
-                      "expect": self.claim.expect},
+            "claim": {
+                "name": self.claim.name,
+                "file": str(self.claim.path) if self.claim.path else None,
+                "hash": self.claim.hash,
+                "description": self.claim.description,
+                "expect": self.claim.expect,
+            },
             "status": self.status,
             "level": self.level,
             "message": self.message,
             "statement": p.statement if p else "",
             "condition": self.claim.condition,
-            "variables": ({"names": list(p.names), "lo": p.lo.tolist(), "hi": p.hi.tolist(),
-                           "states": list(p.names[: p.n_states])} if p else None),
-            "system": ({"kind": p.system.kind, "states": list(p.system.states),
-                        "inputs": list(p.system.inputs), "checks": p.system.checks,
-                        "eliminated": _jsonable(p.eliminated)} if p else None),
+            "variables": (
+                {
+                    "names": list(p.names),
+                    "lo": p.lo.tolist(),
+                    "hi": p.hi.tolist(),
+                    "states": list(p.names[: p.n_states]),
+                }
+                if p
+                else None
+            ),
+            "system": (
+                {
+                    "kind": p.system.kind,
+                    "states": list(p.system.states),
+                    "inputs": list(p.system.inputs),
+                    "checks": p.system.checks,
+                    "eliminated": _jsonable(p.eliminated),
+                }
+                if p
+                else None
+            ),
             "counterexample": _jsonable(self.counterexample),
             "stats": _jsonable(self.stats),
             "remaining_boxes": self.remaining[:200],
-            "versions": {"ehopt": __version__, "casadi": ca.__version__,
-                         "numpy": np.__version__, "scipy": scipy.__version__,
-                         "python": platform.python_version()},
-            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            "versions": {
+                "ehopt": __version__,
+                "casadi": ca.__version__,
+                "numpy": np.__version__,
+                "scipy": scipy.__version__,
+                "python": platform.python_version(),
+            },
+            "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         }
 
     def write_certificate(self, path: Path | None = None) -> Path:
@@ -118,8 +148,14 @@ class VerificationResult:
         return path
 
     def summary(self) -> dict:
-        return {"claim": self.claim.name, "status": self.status, "level": self.level,
-                "message": self.message, "hash": self.claim.hash, **_jsonable(self.stats)}
+        return {
+            "claim": self.claim.name,
+            "status": self.status,
+            "level": self.level,
+            "message": self.message,
+            "hash": self.claim.hash,
+            **_jsonable(self.stats),
+        }
 
 
 def _jsonable(obj):
@@ -139,9 +175,15 @@ def _jsonable(obj):
     return obj
 
 
-def verify_claim(claim: Claim | str | Path, level: str = "sound", *, max_boxes: int | None = None,
-                 max_seconds: float | None = None, samples: int = 2**14,
-                 progress=None) -> VerificationResult:
+def verify_claim(
+    claim: Claim | str | Path,
+    level: str = "sound",
+    *,
+    max_boxes: int | None = None,
+    max_seconds: float | None = None,
+    samples: int = 2**14,
+    progress=None,
+) -> VerificationResult:
     """Check a claim.
 
     Parameters
@@ -168,54 +210,120 @@ def verify_claim(claim: Claim | str | Path, level: str = "sound", *, max_boxes: 
     if elim.get("failed"):
         cex = elim["counterexample"]
         z = np.array(cex["z"])
-        return _refuted(claim, level, problem, z, stats, start,
-                        f"V' depends on the states to eliminate ({_names(elim['targets'])}): "
-                        "their terms do not cancel")
+        return _refuted(
+            claim,
+            level,
+            problem,
+            z,
+            stats,
+            start,
+            f"V' depends on the states to eliminate ({_names(elim['targets'])}): "
+            "their terms do not cancel",
+        )
     from .bnb import branch_and_bound
     from .search import sample, worst_case_search
 
     found = sample(problem, samples)
     stats.update(samples=found.evaluations, sampling_s=found.wall_s, sampled_worst=found.worst)
     if found.counterexample is not None:
-        return _refuted(claim, level, problem, found.counterexample, stats, start,
-                        "sampling found a violating point")
+        return _refuted(
+            claim,
+            level,
+            problem,
+            found.counterexample,
+            stats,
+            start,
+            "sampling found a violating point",
+        )
     if level == "sample":
-        return _undecided(claim, level, problem, stats, start,
-                          f"no violation at {found.evaluations} points (not a proof)")
+        return _undecided(
+            claim,
+            level,
+            problem,
+            stats,
+            start,
+            f"no violation at {found.evaluations} points (not a proof)",
+        )
     if level == "search":
         s = worst_case_search(problem, found.best_points)
         stats.update(search_starts=s.evaluations, search_s=s.wall_s, search_worst=s.worst)
         if s.counterexample is not None:
-            return _refuted(claim, level, problem, s.counterexample, stats, start,
-                            "worst-case search found a violating point")
-        return _undecided(claim, level, problem, stats, start,
-                          f"worst-case search from {s.evaluations} starts found no violation "
-                          f"(largest condition {s.worst:.4g}; not a proof)")
+            return _refuted(
+                claim,
+                level,
+                problem,
+                s.counterexample,
+                stats,
+                start,
+                "worst-case search found a violating point",
+            )
+        return _undecided(
+            claim,
+            level,
+            problem,
+            stats,
+            start,
+            f"worst-case search from {s.evaluations} starts found no violation "
+            f"(largest condition {s.worst:.4g}; not a proof)",
+        )
     budget = claim.budget
-    out = branch_and_bound(problem, max_boxes=max_boxes or budget["max_boxes"],
-                           max_seconds=max_seconds or budget["max_seconds"], progress=progress)
-    stats.update(boxes_processed=out.processed, boxes_proven=out.proven,
-                 boxes_excluded=out.excluded, max_depth=out.max_depth, bnb_s=out.wall_s,
-                 boxes_per_s=out.processed / out.wall_s if out.wall_s > 0 else None,
-                 remaining_boxes=int(out.remaining_lo.shape[1]),
-                 remaining_volume_fraction=out.remaining_volume_fraction)
+    out = branch_and_bound(
+        problem,
+        max_boxes=max_boxes or budget["max_boxes"],
+        max_seconds=max_seconds or budget["max_seconds"],
+        progress=progress,
+    )
+    stats.update(
+        boxes_processed=out.processed,
+        boxes_proven=out.proven,
+        boxes_excluded=out.excluded,
+        max_depth=out.max_depth,
+        bnb_s=out.wall_s,
+        boxes_per_s=out.processed / out.wall_s if out.wall_s > 0 else None,
+        remaining_boxes=int(out.remaining_lo.shape[1]),
+        remaining_volume_fraction=out.remaining_volume_fraction,
+    )
     result_leaves = out.leaves
     if out.status == "refuted":
-        r = _refuted(claim, level, problem, out.counterexample, stats, start,
-                     "branch-and-bound found a violating point")
+        r = _refuted(
+            claim,
+            level,
+            problem,
+            out.counterexample,
+            stats,
+            start,
+            "branch-and-bound found a violating point",
+        )
         r.leaves = result_leaves
         return r
     if out.status == "certified":
         stats["wall_s"] = time.perf_counter() - start
-        return VerificationResult("certified", level, f"{problem.statement}: proven on "
-                                  f"{out.proven} boxes ({out.excluded} excluded) in "
-                                  f"{out.wall_s:.3g} s", claim, problem, None, stats, [],
-                                  result_leaves)
-    r = _undecided(claim, level, problem, stats, start,
-                   f"{out.reason}; {out.remaining_lo.shape[1]} boxes "
-                   f"({100 * out.remaining_volume_fraction:.3g} % of the volume) remain")
-    r.remaining = [[out.remaining_lo[:, k].tolist(), out.remaining_hi[:, k].tolist()]
-                   for k in range(min(200, out.remaining_lo.shape[1]))]
+        return VerificationResult(
+            "certified",
+            level,
+            f"{problem.statement}: proven on "
+            f"{out.proven} boxes ({out.excluded} excluded) in "
+            f"{out.wall_s:.3g} s",
+            claim,
+            problem,
+            None,
+            stats,
+            [],
+            result_leaves,
+        )
+    r = _undecided(
+        claim,
+        level,
+        problem,
+        stats,
+        start,
+        f"{out.reason}; {out.remaining_lo.shape[1]} boxes "
+        f"({100 * out.remaining_volume_fraction:.3g} % of the volume) remain",
+    )
+    r.remaining = [
+        [out.remaining_lo[:, k].tolist(), out.remaining_hi[:, k].tolist()]
+        for k in range(min(200, out.remaining_lo.shape[1]))
+    ]
     r.leaves = result_leaves
     return r
 
@@ -237,8 +345,15 @@ def _refuted(claim, level, problem, z, stats, start, how) -> VerificationResult:
     V, Vdot = (float(v) for v in problem.lyapunov(x, w))
     point = dict(zip(problem.system.states, x.tolist()))
     point.update(dict(zip(problem.system.inputs, w.tolist())))
-    cex = {"point": point, "V": V, "Vdot": Vdot, "condition": cond, "neighbourhood": neigh,
-           "level": problem.level, "replay": replay(problem, x, w)}
+    cex = {
+        "point": point,
+        "V": V,
+        "Vdot": Vdot,
+        "condition": cond,
+        "neighbourhood": neigh,
+        "level": problem.level,
+        "replay": replay(problem, x, w),
+    }
     stats["wall_s"] = time.perf_counter() - start
     rel = "<" if problem.strict else "<="
     shown = list(point.items())
@@ -260,8 +375,13 @@ def replay(problem: Problem, x0: np.ndarray, w: np.ndarray, steps: int = 200) ->
     x = ca.SX.sym("x", len(x0))
     V0, Vd0 = (float(v) for v in problem.lyapunov(x0, w))
     cond0 = float(problem.check(np.concatenate([_kept(problem, x0), w]))[0])
-    J = np.asarray(ca.Function("J", [problem.system.x, problem.system.w],
-                               [ca.jacobian(problem.system.f, problem.system.x)])(x0, w))
+    J = np.asarray(
+        ca.Function(
+            "J",
+            [problem.system.x, problem.system.w],
+            [ca.jacobian(problem.system.f, problem.system.x)],
+        )(x0, w)
+    )
     rho = float(np.max(np.abs(np.linalg.eigvals(J)))) if J.size else 0.0
     speed = max(abs(Vd0), abs(cond0), 1e-300)
     horizon = float(np.clip(0.1 * (abs(V0) + 1e-12) / speed, 1e-12, 1.0))
@@ -269,8 +389,14 @@ def replay(problem: Problem, x0: np.ndarray, w: np.ndarray, steps: int = 200) ->
         horizon = min(horizon, steps * 1.0 / rho)
     # stay within 1 % of the box: a violation may live in a thin region only
     f0 = np.abs(np.asarray(problem.rhs(x0, w), dtype=float).ravel())
-    widths = np.array([problem.hi[problem.names.index(s)] - problem.lo[problem.names.index(s)]
-                       if s in problem.names else np.inf for s in problem.system.states])
+    widths = np.array(
+        [
+            problem.hi[problem.names.index(s)] - problem.lo[problem.names.index(s)]
+            if s in problem.names
+            else np.inf
+            for s in problem.system.states
+        ]
+    )
     rel = np.max(np.where(widths > 0, f0 / widths, 0.0)) if f0.size else 0.0
     if rel > 0:
         horizon = min(horizon, 0.01 / rel)
@@ -281,20 +407,26 @@ def replay(problem: Problem, x0: np.ndarray, w: np.ndarray, steps: int = 200) ->
     k3 = f(x + h / 2 * k2, w)
     k4 = f(x + h * k3, w)
     step = ca.Function("step", [x], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
-    X = np.hstack([np.asarray(x0, dtype=float)[:, None],
-                   np.asarray(step.mapaccum("replay", steps)(x0))])
+    X = np.hstack(
+        [np.asarray(x0, dtype=float)[:, None], np.asarray(step.mapaccum("replay", steps)(x0))]
+    )
     every = max(1, steps // 40)
     idx = list(range(0, X.shape[1], every))
     Vfun = problem.lyapunov.map(len(idx))
     Vs = np.asarray(Vfun(X[:, idx], np.repeat(np.asarray(w, float)[:, None], len(idx), axis=1))[0])
     Vs = Vs.ravel().tolist()
     ts = [k * h for k in idx]
-    out = {"t": ts, "V": Vs, "dt": h,
-           "inputs": dict(zip(problem.system.inputs, np.asarray(w).tolist()))}
+    out = {
+        "t": ts,
+        "V": Vs,
+        "dt": h,
+        "inputs": dict(zip(problem.system.inputs, np.asarray(w).tolist())),
+    }
     if problem.bound_rate is not None:
         c, d = problem.bound_rate, problem.bound_offset
-        env = [V0 * math.exp(-c * t) + (d / c * (1 - math.exp(-c * t)) if c > 0 else d * t)
-               for t in ts]
+        env = [
+            V0 * math.exp(-c * t) + (d / c * (1 - math.exp(-c * t)) if c > 0 else d * t) for t in ts
+        ]
         out["claimed_envelope"] = env
         out["violates_claim"] = bool(any(v > e for v, e in zip(Vs[1:], env[1:])))
     else:

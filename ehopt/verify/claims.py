@@ -49,16 +49,31 @@ from .systems import SYSTEMS, System, build_system
 __all__ = ["Claim", "Problem", "load_claim", "CONDITIONS"]
 
 CONDITIONS = ("decrease", "bound")
-_CLAIM_KEYS = {"name", "description", "system", "controller", "lyapunov", "condition", "level",
-               "neighbourhood", "rate", "offset", "eliminate", "matrix", "input_matrix",
-               "expect"}
-_TABLES = {"claim", "states", "inputs", "gains", "plant", "rbf", "budget", "dynamics",
-           "constants"}
+_CLAIM_KEYS = {
+    "name",
+    "description",
+    "system",
+    "controller",
+    "lyapunov",
+    "condition",
+    "level",
+    "neighbourhood",
+    "rate",
+    "offset",
+    "eliminate",
+    "matrix",
+    "input_matrix",
+    "expect",
+}
+_TABLES = {"claim", "states", "inputs", "gains", "plant", "rbf", "budget", "dynamics", "constants"}
 
 
 def _interval(name: str, value) -> tuple[float, float]:
-    ok = (isinstance(value, list) and len(value) == 2
-          and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value))
+    ok = (
+        isinstance(value, list)
+        and len(value) == 2
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    )
     if not ok or not all(math.isfinite(v) for v in value) or value[0] > value[1]:
         raise InputError(name, value, "an interval [lo, hi] of finite numbers with lo <= hi")
     return float(value[0]), float(value[1])
@@ -99,8 +114,10 @@ class Claim:
     @property
     def budget(self) -> dict:
         b = self.data.get("budget", {})
-        return {"max_boxes": int(b.get("max_boxes", 2_000_000)),
-                "max_seconds": float(b.get("max_seconds", 120.0))}
+        return {
+            "max_boxes": int(b.get("max_boxes", 2_000_000)),
+            "max_seconds": float(b.get("max_seconds", 120.0)),
+        }
 
     def build(self) -> Problem:
         """Build the system, V, V' and the condition (may raise InputError)."""
@@ -119,8 +136,9 @@ def claim_from_dict(data: dict, *, path: Path | None = None, name: str | None = 
     where = str(path) if path else "claim"
     for key in data:
         if key not in _TABLES:
-            raise InputError(f"{where}: [{key}]", data[key],
-                             f"only the tables {', '.join(sorted(_TABLES))}")
+            raise InputError(
+                f"{where}: [{key}]", data[key], f"only the tables {', '.join(sorted(_TABLES))}"
+            )
         if not isinstance(data[key], dict):
             raise InputError(f"{where}: {key}", data[key], "a table")
     if "claim" not in data:
@@ -128,8 +146,11 @@ def claim_from_dict(data: dict, *, path: Path | None = None, name: str | None = 
     table = data["claim"]
     for key in table:
         if key not in _CLAIM_KEYS:
-            raise InputError(f"claim.{key}", table[key],
-                             f"no such key; valid keys: {', '.join(sorted(_CLAIM_KEYS))}")
+            raise InputError(
+                f"claim.{key}",
+                table[key],
+                f"no such key; valid keys: {', '.join(sorted(_CLAIM_KEYS))}",
+            )
     system = table.get("system")
     if system not in SYSTEMS:
         raise InputError("claim.system", system, f"one of {', '.join(SYSTEMS)}")
@@ -139,8 +160,12 @@ def claim_from_dict(data: dict, *, path: Path | None = None, name: str | None = 
     if "lyapunov" not in table:
         raise InputError("claim.lyapunov", None, "an expression for V")
     level = table.get("level", 0.0)
-    if isinstance(level, bool) or not isinstance(level, (int, float)) or not math.isfinite(level) \
-            or level < 0:
+    if (
+        isinstance(level, bool)
+        or not isinstance(level, (int, float))
+        or not math.isfinite(level)
+        or level < 0
+    ):
         raise InputError("claim.level", level, "a finite number >= 0")
     expect = table.get("expect")
     if expect is not None and expect not in ("certified", "refuted", "undecided"):
@@ -187,12 +212,18 @@ class Problem:
     @classmethod
     def from_claim(cls, claim: Claim) -> Problem:
         t = claim.table
-        spec = {"kind": t["system"], "states": list(claim.states), "inputs": list(claim.inputs),
-                "matrix": t.get("matrix"), "input_matrix": t.get("input_matrix"),
-                "dynamics": claim.data.get("dynamics"), "controller": t.get("controller",
-                                                                            "rbfsmeso"),
-                "gains": claim.data.get("gains", {}), "plant": claim.data.get("plant", {}),
-                "constants": claim.data.get("constants", {})}
+        spec = {
+            "kind": t["system"],
+            "states": list(claim.states),
+            "inputs": list(claim.inputs),
+            "matrix": t.get("matrix"),
+            "input_matrix": t.get("input_matrix"),
+            "dynamics": claim.data.get("dynamics"),
+            "controller": t.get("controller", "rbfsmeso"),
+            "gains": claim.data.get("gains", {}),
+            "plant": claim.data.get("plant", {}),
+            "constants": claim.data.get("constants", {}),
+        }
         if "rbf" in claim.data:
             spec["rbf"] = claim.data["rbf"]
         for k in [k for k, v in spec.items() if v is None]:
@@ -206,15 +237,20 @@ class Problem:
             offset = parse_expression(str(t.get("offset", 0.0)), names, field="claim.offset")
             for what, e in (("claim.rate", rate), ("claim.offset", offset)):
                 if ca.depends_on(e, ca.vertcat(system.x, system.w)):
-                    raise InputError(what, t.get(what.split(".")[1]),
-                                     "an expression of gains and parameters only")
+                    raise InputError(
+                        what,
+                        t.get(what.split(".")[1]),
+                        "an expression of gains and parameters only",
+                    )
             condition = Vdot + rate * V - offset
             bound_rate, bound_offset = float(ca.evalf(rate)), float(ca.evalf(offset))
             neighbourhood = ca.SX(1.0)  # > level everywhere: no region is excluded
             level = 0.0
             strict = False
-            statement = (f"V' <= -({float(ca.evalf(rate)):.6g}) V + {float(ca.evalf(offset)):.6g}"
-                         " on the whole box")
+            statement = (
+                f"V' <= -({float(ca.evalf(rate)):.6g}) V + {float(ca.evalf(offset)):.6g}"
+                " on the whole box"
+            )
         else:
             text = t.get("neighbourhood", t["lyapunov"])
             neighbourhood = parse_expression(text, names, field="claim.neighbourhood")
@@ -231,8 +267,11 @@ class Problem:
             patterns = [patterns]
         targets = [s for s in system.states if any(fnmatch.fnmatch(s, p) for p in patterns)]
         if patterns and not targets:
-            raise InputError("claim.eliminate", patterns, f"patterns matching states among "
-                             f"{', '.join(system.states)}")
+            raise InputError(
+                "claim.eliminate",
+                patterns,
+                f"patterns matching states among {', '.join(system.states)}",
+            )
         if targets:
             from .eliminate import eliminate
 
@@ -240,20 +279,31 @@ class Problem:
             keep = [s for s in system.states if s not in targets]
         for s in keep:
             if s not in claim.states:
-                raise InputError(f"states.{s}", None, f"a box [lo, hi] for every state: "
-                                 f"{', '.join(keep)}")
+                raise InputError(
+                    f"states.{s}", None, f"a box [lo, hi] for every state: {', '.join(keep)}"
+                )
         extra = set(claim.states) - set(keep) - set(targets)
         if extra:
-            raise InputError(f"states.{sorted(extra)[0]}", claim.states[sorted(extra)[0]],
-                             f"states among {', '.join(system.states)}")
+            raise InputError(
+                f"states.{sorted(extra)[0]}",
+                claim.states[sorted(extra)[0]],
+                f"states among {', '.join(system.states)}",
+            )
         for s in system.inputs:
             if s not in claim.inputs:
-                raise InputError(f"inputs.{s}", None, f"a box [lo, hi] for every input: "
-                                 f"{', '.join(system.inputs)} (use [0, 0] to fix one)")
+                raise InputError(
+                    f"inputs.{s}",
+                    None,
+                    f"a box [lo, hi] for every input: "
+                    f"{', '.join(system.inputs)} (use [0, 0] to fix one)",
+                )
         extra = set(claim.inputs) - set(system.inputs)
         if extra:
-            raise InputError(f"inputs.{sorted(extra)[0]}", claim.inputs[sorted(extra)[0]],
-                             f"inputs among {', '.join(system.inputs) or 'none'}")
+            raise InputError(
+                f"inputs.{sorted(extra)[0]}",
+                claim.inputs[sorted(extra)[0]],
+                f"inputs among {', '.join(system.inputs) or 'none'}",
+            )
         xs = {s: system.x[i] for i, s in enumerate(system.states)}
         ws = {s: system.w[i] for i, s in enumerate(system.inputs)}
         zs = [xs[s] for s in keep] + [ws[s] for s in system.inputs]
@@ -265,21 +315,44 @@ class Problem:
             if eliminated.get("failed"):  # they matter: fix them at the counterexample's values
                 vals = eliminated["counterexample_values"]
                 condition = ca.substitute(condition, zero, ca.DM([vals[s] for s in targets]))
-        lo = np.array([claim.states[s][0] for s in keep] + [claim.inputs[s][0] for s in
-                                                             system.inputs])
-        hi = np.array([claim.states[s][1] for s in keep] + [claim.inputs[s][1] for s in
-                                                             system.inputs])
+        lo = np.array(
+            [claim.states[s][0] for s in keep] + [claim.inputs[s][0] for s in system.inputs]
+        )
+        hi = np.array(
+            [claim.states[s][1] for s in keep] + [claim.inputs[s][1] for s in system.inputs]
+        )
         check = ca.Function("check", [z], [condition, neighbourhood])
         if check.has_free():
-            raise InputError("claim", claim.name, "expressions over states, inputs, gains and "
-                             f"parameters only (free: {check.free_sx()})")
+            raise InputError(
+                "claim",
+                claim.name,
+                "expressions over states, inputs, gains and "
+                f"parameters only (free: {check.free_sx()})",
+            )
         rhs = ca.Function("rhs", [system.x, system.w], [system.f])
         lyap = ca.Function("V", [system.x, system.w], [V, Vdot])
-        return cls(claim=claim, system=system, names=names_z, n_states=len(keep), lo=lo, hi=hi,
-                   V=V, Vdot=Vdot, condition=condition, neighbourhood=neighbourhood,
-                   level=level, strict=strict, z=z, check=check, rhs=rhs, lyapunov=lyap,
-                   eliminated=eliminated, statement=statement, bound_rate=bound_rate,
-                   bound_offset=bound_offset)
+        return cls(
+            claim=claim,
+            system=system,
+            names=names_z,
+            n_states=len(keep),
+            lo=lo,
+            hi=hi,
+            V=V,
+            Vdot=Vdot,
+            condition=condition,
+            neighbourhood=neighbourhood,
+            level=level,
+            strict=strict,
+            z=z,
+            check=check,
+            rhs=rhs,
+            lyapunov=lyap,
+            eliminated=eliminated,
+            statement=statement,
+            bound_rate=bound_rate,
+            bound_offset=bound_offset,
+        )
 
     def violates(self, cond: np.ndarray, neigh: np.ndarray) -> np.ndarray:
         """Which points (floating-point values) violate the claim."""
@@ -294,5 +367,5 @@ class Problem:
             x[self.system.states.index(s)] = z[i]
         for s, v in self.eliminated.get("counterexample_values", {}).items():
             x[self.system.states.index(s)] = v
-        w = np.asarray(z[self.n_states:], dtype=float)
+        w = np.asarray(z[self.n_states :], dtype=float)
         return x, w

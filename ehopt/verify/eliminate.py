@@ -49,14 +49,21 @@ def eliminate(system, condition: ca.SX, neighbourhood: ca.SX, targets: list[str]
     # the terms grad(V)_i f_i of V' separately, to measure the size of what cancels
     zero = ca.DM.zeros(xt.numel())
     rest = [s for s in system.states if s not in targets]
-    rest_sym = [system.x[system.states.index(s)] for s in rest] + \
-        [system.w[i] for i in range(system.w.numel())]
+    rest_sym = [system.x[system.states.index(s)] for s in rest] + [
+        system.w[i] for i in range(system.w.numel())
+    ]
     rest_names = rest + list(system.inputs)
     parts = ca.vertcat(*[ca.gradient(term, xt) for term in _terms(condition)])
-    f = ca.Function("elim", [ca.vertcat(*rest_sym)], [ca.substitute(grad, xt, zero),
-                                                      ca.substitute(parts, xt, zero),
-                                                      ca.substitute(condition, xt, zero),
-                                                      neighbourhood])
+    f = ca.Function(
+        "elim",
+        [ca.vertcat(*rest_sym)],
+        [
+            ca.substitute(grad, xt, zero),
+            ca.substitute(parts, xt, zero),
+            ca.substitute(condition, xt, zero),
+            neighbourhood,
+        ],
+    )
     lo, hi = _box(claim, rest_names)
     rng = np.random.default_rng(7)
     worst, scale_seen = 0.0, 0.0
@@ -71,15 +78,21 @@ def eliminate(system, condition: ca.SX, neighbourhood: ca.SX, targets: list[str]
             c = (abs(a[0]) + 1.0) / float(b @ b)
             values = dict(zip(targets, (c * b).tolist()))
             return condition, {
-                "targets": targets, "failed": True, "points": POINTS,
-                "max_coefficient": size, "term_scale": scale,
+                "targets": targets,
+                "failed": True,
+                "points": POINTS,
+                "max_coefficient": size,
+                "term_scale": scale,
                 "counterexample": {"z": z.tolist(), "names": rest_names, "eliminated": values},
                 "counterexample_values": values,
             }
         worst = max(worst, size / max(scale, 1e-300))
     return ca.substitute(condition, xt, zero), {
-        "targets": targets, "failed": False, "points": POINTS,
-        "max_relative_coefficient": worst, "term_scale": scale_seen,
+        "targets": targets,
+        "failed": False,
+        "points": POINTS,
+        "max_relative_coefficient": worst,
+        "term_scale": scale_seen,
         "method": "affine in the targets (structural), coefficient zero at random points",
     }
 

@@ -17,9 +17,22 @@ from ..errors import InputError
 __all__ = ["parse_expression", "FUNCTIONS", "CONSTANTS"]
 
 FUNCTIONS = {
-    "sqrt": ca.sqrt, "exp": ca.exp, "log": ca.log, "sin": ca.sin, "cos": ca.cos, "tan": ca.tan,
-    "atan": ca.atan, "arctan": ca.atan, "tanh": ca.tanh, "abs": ca.fabs, "sign": ca.sign,
-    "min": ca.fmin, "max": ca.fmax, "atan2": ca.atan2, "cosh": ca.cosh, "sinh": ca.sinh,
+    "sqrt": ca.sqrt,
+    "exp": ca.exp,
+    "log": ca.log,
+    "sin": ca.sin,
+    "cos": ca.cos,
+    "tan": ca.tan,
+    "atan": ca.atan,
+    "arctan": ca.atan,
+    "tanh": ca.tanh,
+    "abs": ca.fabs,
+    "sign": ca.sign,
+    "min": ca.fmin,
+    "max": ca.fmax,
+    "atan2": ca.atan2,
+    "cosh": ca.cosh,
+    "sinh": ca.sinh,
 }
 """Functions usable in expressions, with their number of arguments checked at parse time."""
 
@@ -28,7 +41,9 @@ CONSTANTS = {"pi": math.pi, "e": math.e}
 _MAX_LENGTH = 20000
 
 
-def parse_expression(text: str, names: dict[str, ca.SX | float], *, field: str = "expression") -> ca.SX:
+def parse_expression(
+    text: str, names: dict[str, ca.SX | float], *, field: str = "expression"
+) -> ca.SX:
     """Turn ``text`` into an SX expression over the given names.
 
     Parameters
@@ -65,8 +80,11 @@ def parse_expression(text: str, names: dict[str, ca.SX | float], *, field: str =
             raise InputError(field, text, "an expression nested at most 200 levels deep")
         if isinstance(node, ast.Expression):
             return build(node.body, depth + 1)
-        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) \
-                and not isinstance(node.value, bool):
+        if (
+            isinstance(node, ast.Constant)
+            and isinstance(node.value, (int, float))
+            and not isinstance(node.value, bool)
+        ):
             value = float(node.value)
             if not math.isfinite(value):
                 raise InputError(field, text, "finite numbers")
@@ -97,14 +115,17 @@ def parse_expression(text: str, names: dict[str, ca.SX | float], *, field: str =
         if isinstance(node, ast.Call):
             if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
                 name = getattr(node.func, "id", "?")
-                raise InputError(field, text,
-                                 f"functions among: {', '.join(sorted(FUNCTIONS))} (not {name!r})")
+                raise InputError(
+                    field, text, f"functions among: {', '.join(sorted(FUNCTIONS))} (not {name!r})"
+                )
             if node.keywords:
                 raise InputError(field, text, "functions without keyword arguments")
             arity = _ARITY.get(node.func.id, 1)
             if len(node.args) != arity:
                 raise InputError(field, text, f"{node.func.id}() with {arity} argument(s)")
             return FUNCTIONS[node.func.id](*[build(a, depth + 1) for a in node.args])
-        raise InputError(field, text, f"arithmetic on names and numbers (not {type(node).__name__})")
+        raise InputError(
+            field, text, f"arithmetic on names and numbers (not {type(node).__name__})"
+        )
 
     return build(tree)

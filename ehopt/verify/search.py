@@ -45,7 +45,7 @@ def _evaluate(problem, Z: np.ndarray, chunk: int = 8192):
     conds, neighs = [], []
     fn = problem.check.map(chunk, "serial")
     for k in range(0, Z.shape[1], chunk):
-        block = Z[:, k:k + chunk]
+        block = Z[:, k : k + chunk]
         m = block.shape[1]
         if m < chunk:
             block = np.hstack([block, np.repeat(block[:, :1], chunk - m, axis=1)])
@@ -62,7 +62,7 @@ def sample(problem, n_points: int = 2**16, seed: int = 0) -> SearchOutcome:
     d = len(lo)
     m = max(1, int(np.ceil(np.log2(max(n_points, 2)))))
     pts = qmc.Sobol(d, scramble=True, seed=seed).random_base2(m) if d else np.zeros((1, 0))
-    Z = (lo[:, None] + (hi - lo)[:, None] * pts.T)
+    Z = lo[:, None] + (hi - lo)[:, None] * pts.T
     if d <= 12:  # corners, where many false claims fail first
         corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(lo, hi)], indexing="ij"))
         Z = np.hstack([Z, corners.reshape(d, -1)])
@@ -76,8 +76,9 @@ def sample(problem, n_points: int = 2**16, seed: int = 0) -> SearchOutcome:
     return SearchOutcome(cex, worst, Z.shape[1], time.perf_counter() - start, Z[:, order])
 
 
-def worst_case_search(problem, starts: np.ndarray | None = None, n_starts: int = 16,
-                      seed: int = 1) -> SearchOutcome:
+def worst_case_search(
+    problem, starts: np.ndarray | None = None, n_starts: int = 16, seed: int = 1
+) -> SearchOutcome:
     """Maximise the condition over the box (outside the neighbourhood) with IPOPT, multistart."""
     start = time.perf_counter()
     lo, hi = problem.lo, problem.hi
@@ -100,16 +101,24 @@ def worst_case_search(problem, starts: np.ndarray | None = None, n_starts: int =
     if problem.strict and ca.jacobian(ny, y).nnz() > 0:
         nlp["g"] = ny
         lbg, ubg = problem.level, ca.inf
-    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.max_iter": 200,
-            "ipopt.tol": 1e-10, "ipopt.sb": "yes"}
+    opts = {
+        "ipopt.print_level": 0,
+        "print_time": False,
+        "ipopt.max_iter": 200,
+        "ipopt.tol": 1e-10,
+        "ipopt.sb": "yes",
+    }
     solver = ca.nlpsol("worst_case", "ipopt", nlp, opts)
     fixed = hi == lo
     best_z, best_c = None, -np.inf
     found = []
     for s in seeds:
         y0 = np.where(fixed, 0.0, (s - lo) / width)
-        args = {"x0": np.clip(y0, 0, 1), "lbx": np.where(fixed, 0.0, 0.0),
-                "ubx": np.where(fixed, 0.0, 1.0)}
+        args = {
+            "x0": np.clip(y0, 0, 1),
+            "lbx": np.where(fixed, 0.0, 0.0),
+            "ubx": np.where(fixed, 0.0, 1.0),
+        }
         if lbg is not None:
             args.update(lbg=lbg, ubg=ubg)
         try:
@@ -130,5 +139,10 @@ def worst_case_search(problem, starts: np.ndarray | None = None, n_starts: int =
         cex = Z[:, int(np.argmax(np.where(bad, c, -np.inf)))].copy() if bad.any() else None
     else:
         cex = None
-    return SearchOutcome(cex, best_c, len(seeds), time.perf_counter() - start,
-                         best_z[:, None] if best_z is not None else np.zeros((d, 0)))
+    return SearchOutcome(
+        cex,
+        best_c,
+        len(seeds),
+        time.perf_counter() - start,
+        best_z[:, None] if best_z is not None else np.zeros((d, 0)),
+    )

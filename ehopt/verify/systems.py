@@ -7,7 +7,7 @@ RBF approximation errors, d2, the alpha-dot error, the applied input) as bounded
 
     e1'  = s1 - (c_e1 + k1) e1
     s1'  = -mu s1 - (2/pi) eta1 atan(K1 s1) + d1~ + e3/m,  e3 = s2 - d_e2 s1 - (d_e1 - d_e2 c_e1) e1
-    s2'  = W_f~' h - eps_f - (W_g~' h - eps_g) u - sw(s2) + d2 + delta      (paper: sw = eta2 atan(K2 s2))
+    s2'  = W_f~' h - eps_f - (W_g~' h - eps_g) u - sw(s2) + d2 + delta   (paper: eta2 atan(K2 s2))
     W_f' = kappa_f s2 h,   W_g' = kappa_g s2 h u
 
 (``combined`` lumps ``w = -eps_f + eps_g u + d2 + delta``; the corrected law adds ``-mu2 s2``,
@@ -102,16 +102,20 @@ def _linear(spec: dict) -> System:
     A = np.asarray(spec.get("matrix"), dtype=float)
     n = len(states)
     if A.shape != (n, n) or not np.all(np.isfinite(A)):
-        raise InputError("claim.matrix", spec.get("matrix"), f"a finite {n}x{n} matrix A "
-                         f"(one row per state: {', '.join(states)})")
+        raise InputError(
+            "claim.matrix",
+            spec.get("matrix"),
+            f"a finite {n}x{n} matrix A (one row per state: {', '.join(states)})",
+        )
     x, xs = _syms(states)
     w, ws = _syms(spec.get("inputs", ()))
     f = ca.mtimes(ca.DM(A), x)
     if w.numel():
         B = np.asarray(spec.get("input_matrix", np.zeros((n, w.numel()))), dtype=float)
         if B.shape != (n, w.numel()):
-            raise InputError("claim.input_matrix", spec.get("input_matrix"),
-                             f"a {n}x{w.numel()} matrix")
+            raise InputError(
+                "claim.input_matrix", spec.get("input_matrix"), f"a {n}x{w.numel()} matrix"
+            )
         f = f + ca.mtimes(ca.DM(B), w)
     return System("linear", states, tuple(spec.get("inputs", ())), x, w, f, {**xs, **ws})
 
@@ -122,8 +126,9 @@ def _expression(spec: dict) -> System:
     dyn = spec.get("dynamics") or {}
     states = tuple(spec["states"])
     if set(dyn) != set(states):
-        raise InputError("claim.dynamics", sorted(dyn), f"one expression per state: "
-                         f"{', '.join(states)}")
+        raise InputError(
+            "claim.dynamics", sorted(dyn), f"one expression per state: {', '.join(states)}"
+        )
     x, xs = _syms(states)
     w, ws = _syms(spec.get("inputs", ()))
     names = {**xs, **ws, **spec.get("constants", {})}
@@ -140,8 +145,11 @@ def _controller_system(spec: dict) -> System:
     if "rbf" in spec:
         ctrl = type(ctrl)(layout=RBFLayout.from_dict(spec["rbf"]))
     if not hasattr(ctrl, "layout"):
-        raise InputError("claim.controller", name, "an RBFSMESO controller (rbfsmeso, "
-                         "rbfsmeso-corrected, rbfsmeso-printed)")
+        raise InputError(
+            "claim.controller",
+            name,
+            "an RBFSMESO controller (rbfsmeso, rbfsmeso-corrected, rbfsmeso-printed)",
+        )
     gains = ctrl.gains_type.from_dict(spec.get("gains", {}), defaults=ctrl.default_gains())
     plant = PlantParams.from_dict(spec.get("plant", {}))
     G, P = gains.to_dict(), plant.to_dict()
@@ -166,8 +174,12 @@ def _controller_system(spec: dict) -> System:
         x, xs = _syms(states)
         w, ws = _syms(inputs)
         s1 = xs["s1"]
-        f = -G["mu"] * s1 - (2 / math.pi) * G["eta1"] * ca.atan(G["K1"] * s1) + ws["d1_tilde"] \
+        f = (
+            -G["mu"] * s1
+            - (2 / math.pi) * G["eta1"] * ca.atan(G["K1"] * s1)
+            + ws["d1_tilde"]
             + ws["e3"] / m
+        )
     elif kind == "combined":
         states, inputs = ("e1", "s1", "s2"), ("d1_tilde", "w")
         x, xs = _syms(states)
@@ -176,8 +188,9 @@ def _controller_system(spec: dict) -> System:
         s2_rate = -switching(s2) + ws["w"]
         if corrected:
             s2_rate -= s1 / (G["rho_s2"] * m)
-        f = ca.vertcat(s1 - (G["c_e1"] + G["k1"]) * e1, s1_rate(e1, s1, s2, ws["d1_tilde"]),
-                       s2_rate)
+        f = ca.vertcat(
+            s1 - (G["c_e1"] + G["k1"]) * e1, s1_rate(e1, s1, s2, ws["d1_tilde"]), s2_rate
+        )
     else:  # step2
         wf = [f"wf_tilde_{j}" for j in range(n_nodes)]
         wg = [f"wg_tilde_{j}" for j in range(n_nodes)]
@@ -190,13 +203,20 @@ def _controller_system(spec: dict) -> System:
         h = ca.vertcat(*[ws[n] for n in hs])
         wft = ca.vertcat(*[xs[n] for n in wf])
         wgt = ca.vertcat(*[xs[n] for n in wg])
-        s2_rate = ca.dot(wft, h) - ws["eps_f"] - (ca.dot(wgt, h) - ws["eps_g"]) * u \
-            - switching(s2) + ws["d2"] + ws["delta"]
+        s2_rate = (
+            ca.dot(wft, h)
+            - ws["eps_f"]
+            - (ca.dot(wgt, h) - ws["eps_g"]) * u
+            - switching(s2)
+            + ws["d2"]
+            + ws["delta"]
+        )
         f = ca.vertcat(s2_rate, kappa_f * s2 * h, kappa_g * s2 * h * u)
     checks = {"adaptive_law": kappa_check}
     if kind in ("step1", "combined"):
-        checks["error_dynamics"] = _check_error_dynamics(d, G, P, s1_rate, switching, corrected,
-                                                         kind)
+        checks["error_dynamics"] = _check_error_dynamics(
+            d, G, P, s1_rate, switching, corrected, kind
+        )
     names = {**xs, **ws, **G, **{k: v for k, v in P.items()}}
     return System(kind, states, inputs, x, w, f, names, checks)
 
@@ -204,13 +224,22 @@ def _controller_system(spec: dict) -> System:
 def _sample_physical(rng, d, P: dict, G: dict, n_xc: int) -> dict:
     """Random physical states, reference values and controller states, keyed by symbol name."""
     pm = 0.5 * (P["supply_pressure"] + P["return_pressure"])
-    vals = {"y": rng.uniform(-0.012, 0.012), "v": rng.uniform(-0.08, 0.08),
-            "p1": pm + rng.uniform(-6e6, 6e6), "p2": pm + rng.uniform(-6e6, 6e6),
-            "t": rng.uniform(0, 20), "x1d": rng.uniform(-0.015, 0.015),
-            "x1d_1": rng.uniform(-0.09, 0.09), "x1d_2": rng.uniform(-0.6, 0.6),
-            "x1d_3": rng.uniform(-4, 4), "x1d_4": rng.uniform(-25, 25),
-            "x1_hat": rng.uniform(-0.012, 0.012), "x2_hat": rng.uniform(-0.08, 0.08),
-            "d1_hat": rng.uniform(-60, 60), "u_applied": rng.uniform(-5, 5)}
+    vals = {
+        "y": rng.uniform(-0.012, 0.012),
+        "v": rng.uniform(-0.08, 0.08),
+        "p1": pm + rng.uniform(-6e6, 6e6),
+        "p2": pm + rng.uniform(-6e6, 6e6),
+        "t": rng.uniform(0, 20),
+        "x1d": rng.uniform(-0.015, 0.015),
+        "x1d_1": rng.uniform(-0.09, 0.09),
+        "x1d_2": rng.uniform(-0.6, 0.6),
+        "x1d_3": rng.uniform(-4, 4),
+        "x1d_4": rng.uniform(-25, 25),
+        "x1_hat": rng.uniform(-0.012, 0.012),
+        "x2_hat": rng.uniform(-0.08, 0.08),
+        "d1_hat": rng.uniform(-60, 60),
+        "u_applied": rng.uniform(-5, 5),
+    }
     for k in range(d.law.state.numel()):
         name = d.law.state[k].name()
         if name.startswith("w_"):
@@ -246,21 +275,35 @@ def _adaptive_coefficients(d, G: dict, P: dict):
         ratios_f.append(wf_dot / (s2 * h0))
         ratios_g.append(wg_dot / (s2 * h0 * vals["u_applied"]))
     kf, kg = float(np.median(ratios_f)), float(np.median(ratios_g))
-    spread = max(float(np.max(np.abs(np.array(ratios_f) - kf))) / abs(kf),
-                 float(np.max(np.abs(np.array(ratios_g) - kg))) / abs(kg))
+    spread = max(
+        float(np.max(np.abs(np.array(ratios_f) - kf))) / abs(kf),
+        float(np.max(np.abs(np.array(ratios_g) - kg))) / abs(kg),
+    )
     if spread > 1e-9:
-        raise InputError("claim.controller", d.controller.name,
-                         "an adaptive law of the form W' = kappa s2 h (u) (structure not found)")
-    return kf, kg, {"kappa_f": kf, "kappa_g": kg, "points": _CHECK_POINTS,
-                    "max_relative_spread": spread,
-                    "derived_signs": bool(kf < 0 < kg)}
+        raise InputError(
+            "claim.controller",
+            d.controller.name,
+            "an adaptive law of the form W' = kappa s2 h (u) (structure not found)",
+        )
+    return (
+        kf,
+        kg,
+        {
+            "kappa_f": kf,
+            "kappa_g": kg,
+            "points": _CHECK_POINTS,
+            "max_relative_spread": spread,
+            "derived_signs": bool(kf < 0 < kg),
+        },
+    )
 
 
 def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
     """Compare the reduced e1', s1', s2' with the controller's expressions along the true plant.
 
     The true plant is the design model: x2' = x3/m - f1 + d1 and x3' = g(u, x) u - f2 + d2 with
-    the nominal parameters; d1, d2 are random; the valve input is the unsaturated law. The lumped input of ``combined`` is evaluated from
+    the nominal parameters; d1, d2 are random; the valve input is the unsaturated law. The
+    lumped input of ``combined`` is evaluated from
     its definition ``w = (f2_hat - f2) - (g_hat - g) u + d2 + (d_e2 - d alpha/d x2) d1~``.
     """
     T = d.law.terms
@@ -291,8 +334,12 @@ def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
     reduced = [s1 - (Gs["c_e1"] + Gs["k1"]) * e1, s1_rate(e1, s1, s2, d1t, Gs, N["mass"])]
     full = [rate(e1), rate(s1)]
     if kind == "combined":
-        w_lumped = (T["f2_hat"] - f2_true) - (T["g_hat"] - g_true) * u + d2 \
+        w_lumped = (
+            (T["f2_hat"] - f2_true)
+            - (T["g_hat"] - g_true) * u
+            + d2
             + (Gs["d_e2"] - T["alpha_gradient_x2"]) * d1t
+        )
         red2 = -switching(s2, Gs) + w_lumped
         if corrected:
             red2 -= s1 / (Gs["rho_s2"] * N["mass"])
@@ -301,9 +348,15 @@ def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
     rng = np.random.default_rng(42)
     worst = 0.0
     for k in range(2 * _CHECK_POINTS):
-        gains = G if k < _CHECK_POINTS else {
-            name: value * 10 ** (rng.uniform(-14, 0) if name == "rho_s2" else rng.uniform(-2, 2))
-            for name, value in G.items()}
+        gains = (
+            G
+            if k < _CHECK_POINTS
+            else {
+                name: value
+                * 10 ** (rng.uniform(-14, 0) if name == "rho_s2" else rng.uniform(-2, 2))
+                for name, value in G.items()
+            }
+        )
         vals = _sample_physical(rng, d, P, gains, d.law.state.numel())
         vals.update({"d1_true": rng.uniform(-60, 60), "d2_true": rng.uniform(-1e6, 1e6)})
         a = _evaluate(full, vals)
@@ -312,7 +365,14 @@ def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
             scale = max(abs(fa), abs(fb), 1e-300)
             worst = max(worst, abs(fa - fb) / scale)
     if worst > 1e-9:
-        raise InputError("claim.system", kind, "error dynamics that match the controller "
-                         f"(largest relative mismatch {worst:.3g})")
-    return {"points": 2 * _CHECK_POINTS, "random_gains": True, "max_relative_mismatch": worst,
-            "checked": ["e1'", "s1'"] + (["s2'"] if kind == "combined" else [])}
+        raise InputError(
+            "claim.system",
+            kind,
+            f"error dynamics that match the controller (largest relative mismatch {worst:.3g})",
+        )
+    return {
+        "points": 2 * _CHECK_POINTS,
+        "random_gains": True,
+        "max_relative_mismatch": worst,
+        "checked": ["e1'", "s1'"] + (["s2'"] if kind == "combined" else []),
+    }

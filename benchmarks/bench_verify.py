@@ -1,0 +1,134 @@
+"""Benchmark of the sound verification level: time per claim and dimension scaling.
+
+Measures (best of a few runs, on this machine):
+
+* every claim of ``proofs/`` at the sound level: status, boxes processed, wall time and the
+  branch-and-bound throughput in boxes per second;
+* how the box count and time grow with the state dimension, on stable linear systems
+  ``x' = A x`` (``A = -I + S``, S skew with entries 0.5) with V = x' P x from an LMI (cvxpy with
+  Clarabel), on ``[-1, 1]^n`` outside ``{V <= 1e-2}``.
+
+Usage::
+
+    python benchmarks/bench_verify.py --out DIR [--short]
+
+Writes ``DIR/verify_benchmark.json`` and ``DIR/verify_benchmark.md`` (atomically) and prints the
+Markdown. Timings are measurements, never asserted on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ehopt.records import atomic_write_text
+from ehopt.verify.check import verify_claim
+from ehopt.verify.claims import claim_from_dict, load_claim
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _best(fn, repeats: int):
+    best, result = float("inf"), None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = fn()
+        best = min(best, time.perf_counter() - start)
+    return best, result
+
+
+def bench_proofs(repeats: int) -> list[dict]:
+    rows = []
+    for path in sorted((ROOT / "proofs").glob("*.toml")):
+        claim = load_claim(path)
+        wall, res = _best(lambda c=claim: verify_claim(c, "sound"), repeats)
+        rows.append({"claim": claim.name, "status": res.status, "expect": claim.expect,
+                     "variables": len(res.problem.names), "wall_s": wall,
+                     "boxes": res.stats.get("boxes_processed"),
+                     "bnb_s": res.stats.get("bnb_s"),
+                     "boxes_per_s": res.stats.get("boxes_per_s")})
+    return rows
+
+
+def _lmi(A: np.ndarray) -> np.ndarray:
+    import cvxpy as cp
+
+    n = A.shape[0]
+    P = cp.Variable((n, n), symmetric=True)
+    cp.Problem(cp.Minimize(cp.trace(P)),
+               [P >> np.eye(n), A.T @ P + P @ A << -np.eye(n)]).solve(solver=cp.CLARABEL)
+    return np.asarray(P.value)
+
+
+def linear_claim(n: int) -> dict:
+    S = np.zeros((n, n))
+    for i in range(n - 1):
+        S[i, i + 1], S[i + 1, i] = 0.5, -0.5
+    A = -np.eye(n) + S
+    P = _lmi(A)
+    names = [f"x{i + 1}" for i in range(n)]
+    V = " + ".join(f"({float(P[i, j])!r})*{a}*{b}" for i, a in enumerate(names)
+                   for j, b in enumerate(names))
+    return {"claim": {"system": "linear", "matrix": A.tolist(), "lyapunov": V, "level": 1e-2},
+            "states": {a: [-1.0, 1.0] for a in names}, "budget": {"max_seconds": 300}}
+
+
+def bench_dimensions(dims: list[int], repeats: int) -> list[dict]:
+    rows = []
+    for n in dims:
+        claim = claim_from_dict(linear_claim(n), name=f"linear-{n}d")
+        wall, res = _best(lambda c=claim: verify_claim(c, "sound"), repeats)
+        rows.append({"dimension": n, "status": res.status, "wall_s": wall,
+                     "boxes": res.stats.get("boxes_processed"),
+                     "boxes_per_s": res.stats.get("boxes_per_s"),
+                     "max_depth": res.stats.get("max_depth")})
+    return rows
+
+
+def markdown(data: dict) -> str:
+    lines = [f"Sound verification on this machine ({data['machine']['cpu_count']} CPUs, "
+             f"{data['mode']} run, {data['date'][:10]}):", "",
+             "| claim | status (expected) | variables | wall [s] | boxes | boxes/s |",
+             "|---|---|---:|---:|---:|---:|"]
+    for r in data["proofs"]:
+        rate = f"{r['boxes_per_s']:.0f}" if r["boxes_per_s"] else "-"
+        lines.append(f"| {r['claim']} | {r['status']} ({r['expect']}) | {r['variables']} | "
+                     f"{r['wall_s']:.3g} | {r['boxes'] if r['boxes'] is not None else '-'} | "
+                     f"{rate} |")
+    lines += ["", "Dimension scaling (stable linear systems, LMI Lyapunov matrix, "
+              "[-1, 1]^n outside V <= 1e-2):", "",
+              "| n | status | wall [s] | boxes | boxes/s |", "|---:|---|---:|---:|---:|"]
+    for r in data["dimensions"]:
+        lines.append(f"| {r['dimension']} | {r['status']} | {r['wall_s']:.3g} | {r['boxes']} | "
+                     f"{r['boxes_per_s']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--short", action="store_true", help="fewer repeats and dimensions")
+    args = ap.parse_args(argv)
+    repeats = 1 if args.short else 3
+    dims = [1, 2, 3] if args.short else [1, 2, 3, 4, 5]
+    data = {"date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+            "mode": "short" if args.short else "full",
+            "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(),
+                        "python": platform.python_version()},
+            "proofs": bench_proofs(repeats), "dimensions": bench_dimensions(dims, repeats)}
+    md = markdown(data)
+    atomic_write_text(args.out / "verify_benchmark.json", json.dumps(data, indent=2) + "\n")
+    atomic_write_text(args.out / "verify_benchmark.md", md)
+    print(md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
