@@ -107,7 +107,10 @@ def _cmd_simulate(args) -> int:
     controller, gains = _controller_and_gains(args.controller, args.gains)
     scenario = load_scenario(args.scenario)
     plant = _read_record(PlantParams, args.params, PlantParams())
-    dt = controller.recommended_dt if args.dt is None else args.dt
+    if args.dt is not None:
+        dt = args.dt
+    else:  # for CVODES dt is the largest step, not the step
+        dt = 1e-3 if args.method == "cvodes" else controller.recommended_dt
     sim = Simulator(build_closed_loop(controller), dt=dt, method=args.method)
     result = sim.run(plant, gains, scenario, duration=args.duration, progress=True)
     result.metrics.update(eso_metrics(result, scenario.load_step_start, scenario.load_sine_start))

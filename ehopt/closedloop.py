@@ -120,11 +120,16 @@ def build_closed_loop(controller: str | Controller) -> ClosedLoop:
     x_plant = ca.vertcat(*[ca.SX.sym(n) for n in STATE_NAMES])
     u_applied = ca.SX.sym("u_applied")
     x_dot_true = ca.SX.sym("x_dot_true", 4)
+    # The law is built on free symbols for the time signals (reference and its derivatives, rod
+    # force, load), which are substituted by their expressions of t afterwards. The simulator
+    # keeps the split form, so an RK4 step evaluates the signals at 3 distinct times, not 4.
+    ref_sym = [ca.SX.sym("x1d" if k == 0 else f"x1d_{k}") for k in range(len(sig.reference))]
+    force_sym, load_sym = ca.SX.sym("rod_force"), ca.SX.sym("load")
     ctx = ControlContext(
         t=t,
         x=x_plant,
         nominal=nominal,
-        reference=sig.reference,
+        reference=ref_sym,
         u_applied=u_applied,
         x_dot=x_dot_true,
     )
@@ -136,28 +141,38 @@ def build_closed_loop(controller: str | Controller) -> ClosedLoop:
     u_max = plant["input_limit"]
     u_sat = ca.fmin(ca.fmax(law.u, -u_max), u_max)
     xc_dot = ca.substitute(law.state_dot, u_applied, u_sat)
-    plant_dot = truth_rhs(x_plant, u_sat, sig.rod_force, plant)
+    plant_dot = truth_rhs(x_plant, u_sat, force_sym, plant)
     x = ca.vertcat(x_plant, law.state)
-    xdot = ca.vertcat(plant_dot, xc_dot)
+    xdot_split = ca.vertcat(plant_dot, xc_dot)
     p = ca.vertcat(p_plant, p_nom, p_gain, sig.p)
+    s_sym = ca.vertcat(*ref_sym, force_sym, load_sym)
+    s_expr = ca.vertcat(*sig.reference, sig.rod_force, sig.load)
 
     named = {
-        "x1d": sig.reference[0],
-        "error": x_plant[0] - sig.reference[0],
+        "x1d": ref_sym[0],
+        "error": x_plant[0] - ref_sym[0],
         "u": u_sat,
         "u_command": law.u,
-        "load": sig.load,
+        "load": load_sym,
         "load_pressure": x_plant[2] - x_plant[3],
     }
     for key, expr in law.outputs.items():
         if key in named:
             raise ValueError(f"controller output {key!r} clashes with a base output")
         named[key] = ca.substitute(ca.substitute(expr, u_applied, u_sat), x_dot_true, plant_dot)
-    y = ca.vertcat(*named.values())
+    y_split = ca.vertcat(*named.values())
+    xdot = ca.substitute(xdot_split, s_sym, s_expr)
+    y = ca.substitute(y_split, s_sym, s_expr)
     state_names = STATE_NAMES + tuple(law.state_names)
     rhs = ca.Function("rhs", [x, t, p], [xdot], ["x", "t", "p"], ["xdot"])
     outputs = ca.Function("outputs", [x, t, p], [y], ["x", "t", "p"], ["y"])
-    if rhs.has_free() or outputs.has_free():
+    # only the signals the dynamics use (the PID needs x1d and its first derivative only)
+    used = [i for i in range(s_sym.numel()) if ca.depends_on(xdot_split, s_sym[i])]
+    s_used = ca.vertcat(*[s_sym[i] for i in used])
+    rhs_split = ca.Function("rhs_split", [x, s_used, p], [xdot_split], ["x", "s", "p"], ["xdot"])
+    signals = ca.Function("signals", [t, p], [ca.vertcat(*[s_expr[i] for i in used])],
+                          ["t", "p"], ["s"])
+    if rhs.has_free() or outputs.has_free() or rhs_split.has_free():
         raise ValueError(f"controller {ctrl.name!r} uses symbols outside its context")
     symbols = {
         "x": x,
@@ -170,6 +185,8 @@ def build_closed_loop(controller: str | Controller) -> ClosedLoop:
         "gains": gains,
         "scenario": sig,
         "u": u_sat,
+        "rhs_split": rhs_split,
+        "signals": signals,
     }
     return ClosedLoop(
         controller=ctrl,

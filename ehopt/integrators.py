@@ -1,9 +1,11 @@
 """Integration methods, registered by name.
 
 Contract: a fixed-step method is an object with ``name``, ``order``, ``summary`` and
-``step(f, x, t, h, p)`` returning the symbolic state after one step of size ``h`` of
-``x' = f(x, t, p)`` (CasADi MX in, MX out). The simulator unrolls steps with ``mapaccum`` and
-compiles the result, so no Python code runs per step.
+``step(f, x, h)`` returning the symbolic state after one step of size ``h``, where ``f(x, c)``
+is the right-hand side at the stage time ``t + c h`` (``c`` a Python float). The simulator
+evaluates the time signals (reference, load) once per distinct ``c`` and reuses those of ``c = 1``
+as ``c = 0`` of the next step, unrolls steps with ``mapaccum`` and compiles the result, so no
+Python code runs per step.
 
 ``cvodes`` is the adaptive, stiff alternative (SUNDIALS BDF through ``casadi.integrator``); it is
 listed here so the command line can name it, and :mod:`ehopt.simulate` drives it.
@@ -11,6 +13,7 @@ listed here so the command line can name it, and :mod:`ehopt.simulate` drives it
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -20,13 +23,15 @@ from .errors import InputError
 
 __all__ = ["FixedStep", "method_names", "get_method", "ADAPTIVE_METHODS"]
 
+Stage = Callable[[ca.MX, float], ca.MX]
+
 
 class FixedStep(Protocol):
     name: str
     order: int
     summary: str
 
-    def step(self, f: ca.Function, x: ca.MX, t: ca.MX, h: ca.MX, p: ca.MX) -> ca.MX: ...
+    def step(self, f: Stage, x: ca.MX, h: ca.MX) -> ca.MX: ...
 
 
 @dataclass(frozen=True)
@@ -35,8 +40,8 @@ class Euler:
     order: int = 1
     summary: str = "explicit Euler (for tests and step-size studies)"
 
-    def step(self, f, x, t, h, p):
-        return x + h * f(x, t, p)
+    def step(self, f, x, h):
+        return x + h * f(x, 0.0)
 
 
 @dataclass(frozen=True)
@@ -45,9 +50,9 @@ class Heun:
     order: int = 2
     summary: str = "Heun's explicit trapezoidal method"
 
-    def step(self, f, x, t, h, p):
-        k1 = f(x, t, p)
-        k2 = f(x + h * k1, t + h, p)
+    def step(self, f, x, h):
+        k1 = f(x, 0.0)
+        k2 = f(x + h * k1, 1.0)
         return x + h / 2 * (k1 + k2)
 
 
@@ -57,11 +62,11 @@ class RK4:
     order: int = 4
     summary: str = "classical 4th-order Runge-Kutta (default)"
 
-    def step(self, f, x, t, h, p):
-        k1 = f(x, t, p)
-        k2 = f(x + h / 2 * k1, t + h / 2, p)
-        k3 = f(x + h / 2 * k2, t + h / 2, p)
-        k4 = f(x + h * k3, t + h, p)
+    def step(self, f, x, h):
+        k1 = f(x, 0.0)
+        k2 = f(x + h / 2 * k1, 0.5)
+        k3 = f(x + h / 2 * k2, 0.5)
+        k4 = f(x + h * k3, 1.0)
         return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 

@@ -67,8 +67,11 @@ def valve_factors(u, p1, p2, P: dict):
     reverse. Flows are ``Q1 = k_u u Lambda_1`` into chamber 1 and ``Q2 = k_u u Lambda_2`` out of 2.
     """
     ps, pr, delta = P["supply_pressure"], P["return_pressure"], P["orifice_transition"]
-    lam1 = ca.if_else(u >= 0, signed_root(ps - p1, delta), signed_root(p1 - pr, delta))
-    lam2 = ca.if_else(u >= 0, signed_root(p2 - pr, delta), signed_root(ps - p2, delta))
+    # select the pressure drop first, then take one root: half the square roots of selecting
+    # between two roots (SX evaluates both branches of an if_else)
+    opening = u >= 0
+    lam1 = signed_root(ca.if_else(opening, ps - p1, p1 - pr), delta)
+    lam2 = signed_root(ca.if_else(opening, p2 - pr, ps - p2), delta)
     return lam1, lam2
 
 

@@ -103,17 +103,30 @@ class Simulator:
     # -- building ----------------------------------------------------------------------------------
     def _chunk_function(self) -> ca.Function:
         loop, n_sub, n = self.loop, self.n_sub, self.chunk
-        nx, npar = loop.n_states, loop.rhs.size1_in(2)
-        x, t, h, p = ca.MX.sym("x", nx), ca.MX.sym("t"), ca.MX.sym("h"), ca.MX.sym("p", npar)
-        step = ca.Function("step", [x, t, h, p], [self._fixed.step(loop.rhs, x, t, h, p)])
+        F, S = loop.symbols["rhs_split"], loop.symbols["signals"]
+        nx, ns, npar = loop.n_states, S.size1_out(0), loop.rhs.size1_in(2)
+        x, s0 = ca.MX.sym("x", nx), ca.MX.sym("s", ns)
+        t, h, p = ca.MX.sym("t"), ca.MX.sym("h"), ca.MX.sym("p", npar)
+        stages = {0.0: s0}
+
+        def f(xs, c):
+            if c not in stages:  # the time signals once per distinct stage time
+                stages[c] = S(t + c * h, p)
+            return F(xs, stages[c], p)
+
+        x_next = self._fixed.step(f, x, h)
+        s1 = stages.get(1.0)
+        s1 = S(t + h, p) if s1 is None else s1
+        step = ca.Function("step", [x, s0, t, h, p], [x_next, s1])
         if n_sub > 1:
-            sub = step.mapaccum("substeps", n_sub)
-            x_next = sub(x, t + h * ca.DM(np.arange(n_sub)).T, h, p)[:, -1]
+            X, Sg = step.mapaccum("substeps", n_sub, 2)(x, s0, t + h * ca.DM(np.arange(n_sub)).T,
+                                                      h, p)
+            x_end, s_end = X[:, -1], Sg[:, -1]
         else:
-            x_next = step(x, t, h, p)
-        macro = ca.Function("macro", [x, t, h, p], [x_next])
+            x_end, s_end = step(x, s0, t, h, p)
+        macro = ca.Function("macro", [x, s0, t, h, p], [x_end, s_end])
         x0, T = ca.MX.sym("x0", nx), ca.MX.sym("T", 1, n)
-        X = macro.mapaccum("samples", n)(x0, T, h, p)
+        X, _ = macro.mapaccum("samples", n, 2)(x0, S(T[0], p), T, h, p)
         Y = loop.outputs.map(n)(X, T + h * n_sub, p)
         return ca.Function("chunk", [x0, T, h, p], [X, Y], ["x0", "T", "h", "p"], ["X", "Y"])
 
@@ -198,7 +211,7 @@ class Simulator:
         for k in range(n_chunks):
             t_start = k * self.chunk * self.output_dt
             T = t_start + self.output_dt * np.arange(self.chunk)
-            X, Y = self._advance(x, T, p)
+            X, Y, taken = self._advance(x, T, p)
             keep = min(self.chunk, n_out - k * self.chunk)
             X, Y, T_end = X[:keep], Y[:keep], T[:keep] + self.output_dt
             bad, why = _first_violation(X, self.loop.state_names, p_lo, p_hi)
@@ -209,7 +222,7 @@ class Simulator:
             times.append(T_end)
             states.append(X)
             outputs.append(Y)
-            steps += len(T_end) * self.n_sub
+            steps += len(T_end) * self.n_sub if self._fixed is not None else taken
             if bad is not None:
                 break
             x = X[-1]
@@ -233,7 +246,7 @@ class Simulator:
             "dt": self.dt,
             "output_dt": self.output_dt,
             "duration": float(result.t[-1]),
-            "steps": int(steps) if self._fixed is not None else self._cvodes_steps,
+            "steps": int(steps),
             "wall_s": wall,
             "compile_s": self.compile_s,
             "backend": self.backend,
@@ -243,14 +256,11 @@ class Simulator:
     def _advance(self, x: np.ndarray, T: np.ndarray, p: np.ndarray):
         if self._fixed is not None:
             X, Y = self._run_chunk(x, T[None, :], self.dt, p)
-            return np.asarray(X).T, np.asarray(Y).T
+            return np.asarray(X).T, np.asarray(Y).T, self.n_sub * len(T)
         sol = self._integrator(x0=x, p=np.append(p, T[0]))
         X = np.asarray(sol["xf"])
         Y = np.asarray(self._out_map.map(X.shape[1])(X, (T + self.output_dt)[None, :], p))
-        self._cvodes_steps = getattr(self, "_cvodes_steps", 0) + int(
-            self._integrator.stats().get("nsteps", 0) or 0
-        )
-        return X.T, Y.T
+        return X.T, Y.T, int(self._integrator.stats().get("nsteps", 0) or 0)
 
 
 def _first_violation(X: np.ndarray, names: tuple[str, ...], p_lo: float, p_hi: float):
