@@ -158,7 +158,7 @@ def test_reduction_check_rejects_a_wrong_controller_model(monkeypatch):
 
 
 @pytest.mark.parametrize("table,needle", [
-    ({"claim": {"system": "linear", "lyapunov": "x^2"}}, "states.x" if False else "matrix"),
+    ({"claim": {"system": "linear", "lyapunov": "x^2"}}, "matrix"),
     ({"claim": {"system": "nope", "lyapunov": "x"}}, "claim.system"),
     ({"claim": {"system": "step1", "lyapunov": "s1^2", "condition": "maybe"}}, "condition"),
     ({"claim": {"system": "step1"}}, "claim.lyapunov"),
@@ -283,3 +283,33 @@ def test_negative_gains_are_refused_on_controller_systems():
             "states": {"s1": [-1.0, 1.0]}, "inputs": {"d1_tilde": [0, 0], "e3": [0, 0]}}
     with pytest.raises(InputError, match="gains.mu: got -50.0"):
         claim_from_dict(data).build()
+
+
+def test_malformed_matrix_is_an_input_error():
+    data = {"claim": {"system": "linear", "matrix": [["a", 1], [0, 1]], "lyapunov": "x^2 + y^2"},
+            "states": {"x": [-1, 1], "y": [-1, 1]}}
+    with pytest.raises(InputError, match="claim.matrix"):
+        claim_from_dict(data).build()
+
+
+_values = st.one_of(st.none(), st.booleans(), st.integers(-3, 3), st.floats(allow_nan=True),
+                    st.text(max_size=8), st.lists(st.floats(-2, 2), max_size=3))
+
+
+@settings(max_examples=150, deadline=None)
+@given(system=st.sampled_from(["linear", "expression", "step1", "combined", "bogus"]),
+       lyap=st.one_of(st.sampled_from(["x^2", "0.5*s1^2", "s1^2 + s2^2", "x^2 + y^2"]), _values),
+       extra=st.dictionaries(st.sampled_from(["condition", "level", "rate", "offset", "matrix",
+                                              "neighbourhood", "eliminate", "controller"]),
+                             _values, max_size=3),
+       states=st.dictionaries(st.sampled_from(["x", "y", "s1", "s2", "e1"]), _values, max_size=3),
+       inputs=st.dictionaries(st.sampled_from(["d1_tilde", "e3", "w"]), _values, max_size=3),
+       gains=st.dictionaries(st.sampled_from(["mu", "eta1", "K1", "nope"]), _values, max_size=2))
+def test_any_claim_table_builds_or_fails_with_an_input_error(system, lyap, extra, states, inputs,
+                                                             gains):
+    data = {"claim": {"system": system, "lyapunov": lyap, **extra}, "states": states,
+            "inputs": inputs, "gains": gains}
+    try:
+        claim_from_dict(data).build()
+    except InputError as exc:
+        assert "\n" not in str(exc)

@@ -149,5 +149,5 @@ def get_controller(name: str) -> Controller:
     """
     try:
         return _REGISTRY[name]()
-    except KeyError:
+    except (KeyError, TypeError):  # TypeError: not even a string (from a data file)
         raise InputError("controller", name, f"one of {', '.join(controller_names())}") from None

@@ -96,11 +96,12 @@ def build_system(spec: dict) -> System:
 
 
 def _linear(spec: dict) -> System:
-    from .expr import parse_expression  # noqa: F401  (names only)
-
     states = tuple(spec["states"])
-    A = np.asarray(spec.get("matrix"), dtype=float)
     n = len(states)
+    try:
+        A = np.asarray(spec.get("matrix"), dtype=float)
+    except (TypeError, ValueError):
+        A = np.full((0, 0), np.nan)
     if A.shape != (n, n) or not np.all(np.isfinite(A)):
         raise InputError(
             "claim.matrix",
@@ -111,8 +112,11 @@ def _linear(spec: dict) -> System:
     w, ws = _syms(spec.get("inputs", ()))
     f = ca.mtimes(ca.DM(A), x)
     if w.numel():
-        B = np.asarray(spec.get("input_matrix", np.zeros((n, w.numel()))), dtype=float)
-        if B.shape != (n, w.numel()):
+        try:
+            B = np.asarray(spec.get("input_matrix", np.zeros((n, w.numel()))), dtype=float)
+        except (TypeError, ValueError):
+            B = np.full((0, 0), np.nan)
+        if B.shape != (n, w.numel()) or not np.all(np.isfinite(B)):
             raise InputError(
                 "claim.input_matrix", spec.get("input_matrix"), f"a {n}x{w.numel()} matrix"
             )
@@ -221,7 +225,7 @@ def _controller_system(spec: dict) -> System:
     return System(kind, states, inputs, x, w, f, names, checks)
 
 
-def _sample_physical(rng, d, P: dict, G: dict, n_xc: int) -> dict:
+def _sample_physical(rng, d, P: dict, G: dict) -> dict:
     """Random physical states, reference values and controller states, keyed by symbol name."""
     pm = 0.5 * (P["supply_pressure"] + P["return_pressure"])
     vals = {
@@ -268,7 +272,7 @@ def _adaptive_coefficients(d, G: dict, P: dict):
     rng = np.random.default_rng(20261214)
     ratios_f, ratios_g = [], []
     for _ in range(_CHECK_POINTS):
-        vals = _sample_physical(rng, d, P, G, d.law.state.numel())
+        vals = _sample_physical(rng, d, P, G)
         vals["w_g_0"] = abs(vals.get("w_g_0", 1.0)) + 1.0  # inside the projection set
         out = _evaluate([T["w_f2_dot"][0], T["w_g_dot_raw"][0], T["s2"], T["h"][0]], vals)
         wf_dot, wg_dot, s2, h0 = out
@@ -357,7 +361,7 @@ def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
                 for name, value in G.items()
             }
         )
-        vals = _sample_physical(rng, d, P, gains, d.law.state.numel())
+        vals = _sample_physical(rng, d, P, gains)
         vals.update({"d1_true": rng.uniform(-60, 60), "d2_true": rng.uniform(-1e6, 1e6)})
         a = _evaluate(full, vals)
         b = _evaluate(reduced, vals)
