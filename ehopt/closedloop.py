@@ -187,6 +187,11 @@ def build_closed_loop(controller: str | Controller) -> ClosedLoop:
         "u": u_sat,
         "rhs_split": rhs_split,
         "signals": signals,
+        "x_plant": x_plant,
+        "reference": ref_sym,
+        "u_applied": u_applied,
+        "p_nominal": p_nom,
+        "p_gains": p_gain,
     }
     return ClosedLoop(
         controller=ctrl,

@@ -1,10 +1,11 @@
 """Export of a controller's derivation: text, LaTeX and C (``ehopt derive``).
 
-The controller is built once more in an *export context*: the reference and its derivatives are
-free symbols (``x1d, x1d_1, ..., x1d_4``) rather than functions of time, so the printed alpha-dot
-shows every dependency explicitly (``d x1d^(k)/dt = x1d^(k+1)``), and the generated C takes the
-reference as an input, as an embedded controller would. Everything printed is rendered from the
-CasADi expressions the simulator compiles; nothing is transcribed by hand.
+The closed loop builds every control law on free symbols for the reference and its derivatives
+(``x1d, x1d_1, ..., x1d_4``) and substitutes the scenario's expressions of time only afterwards;
+the export uses that very law. So the printed alpha-dot shows every dependency explicitly
+(``d x1d^(k)/dt = x1d^(k+1)``), the generated C takes the reference as an input, as an embedded
+controller would, and everything printed is rendered from the CasADi expressions the simulator
+compiles; nothing is transcribed by hand.
 """
 
 from __future__ import annotations
@@ -16,13 +17,10 @@ from pathlib import Path
 import casadi as ca
 
 from .closedloop import ClosedLoop, build_closed_loop
-from .controllers.base import ControlContext, ControlLaw, Controller, get_controller
+from .controllers.base import ControlLaw, Controller, get_controller
 from .errors import InputError
 from .export import render
-from .params import PlantParams
-from .plant import STATE_NAMES
 from .records import atomic_write_text
-from .scenarios import REFERENCE_ORDER
 
 __all__ = ["Derivation", "derive", "FORMATS", "export_derivation"]
 
@@ -139,36 +137,28 @@ class Derivation:
 
 
 def derive(controller: str | Controller) -> Derivation:
-    """Build the derivation of a registered controller (name or instance)."""
+    """The derivation of a registered controller (name or instance).
+
+    The closed loop already builds the law on free reference symbols (it substitutes the
+    scenario's expressions of t only afterwards), so the export reuses that very law.
+    """
     ctrl = get_controller(controller) if isinstance(controller, str) else controller
-    t = ca.SX.sym("t")
-    x = ca.vertcat(*[ca.SX.sym(n) for n in STATE_NAMES])
-    reference = [ca.SX.sym("x1d" if k == 0 else f"x1d_{k}") for k in range(REFERENCE_ORDER + 1)]
-    p_nom, nominal = PlantParams.symbols("nominal")
-    p_gain, gains = ctrl.gains_type.symbols("gains")
-    u_applied = ca.SX.sym("u_applied")
-    ctx = ControlContext(
-        t=t,
-        x=x,
-        nominal=nominal,
-        reference=reference,
-        u_applied=u_applied,
-        x_dot=ca.SX.sym("x_dot", 4),
-    )
-    law = ctrl.build(ctx, gains)
-    u_max = nominal["input_limit"]
-    u = ca.fmin(ca.fmax(law.u, -u_max), u_max)
+    loop = build_closed_loop(ctrl)
+    s = loop.symbols
+    law = loop.law
+    u_max = s["nominal"]["input_limit"]
     inputs = {
-        "t": t,
-        "x": x,
+        "t": s["t"],
+        "x": s["x_plant"],
         "xc": law.state,
-        "reference": ca.vertcat(*reference),
-        "nominal": p_nom,
-        "gains": p_gain,
+        "reference": ca.vertcat(*s["reference"]),
+        "nominal": s["p_nominal"],
+        "gains": s["p_gains"],
         "dt": ca.SX.sym("dt"),
-        "u_applied": u_applied,
+        "u_applied": s["u_applied"],
     }
-    return Derivation(controller=ctrl, law=law, inputs=inputs, u=u, loop=build_closed_loop(ctrl))
+    u = ca.fmin(ca.fmax(law.u, -u_max), u_max)
+    return Derivation(controller=ctrl, law=law, inputs=inputs, u=u, loop=loop)
 
 
 def _text(d: Derivation, latex: bool) -> str:
