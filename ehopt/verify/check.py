@@ -206,126 +206,56 @@ def verify_claim(
     start = time.perf_counter()
     problem = claim.build()
     stats: dict = {"variables": len(problem.names)}
+
+    def refuted(z, how: str) -> VerificationResult:
+        return _refuted(claim, level, problem, z, stats, start, how)
+
+    def undecided(message: str) -> VerificationResult:
+        return _undecided(claim, level, problem, stats, start, message)
+
     elim = problem.eliminated
     if elim.get("failed"):
-        cex = elim["counterexample"]
-        z = np.array(cex["z"])
-        return _refuted(
-            claim,
-            level,
-            problem,
-            z,
-            stats,
-            start,
-            f"V' depends on the states to eliminate ({_names(elim['targets'])}): "
-            "their terms do not cancel",
-        )
+        return refuted(np.array(elim["counterexample"]["z"]),
+                       f"V' depends on the states to eliminate ({_names(elim['targets'])}): "
+                       "their terms do not cancel")
     from .bnb import branch_and_bound
     from .search import sample, worst_case_search
 
     found = sample(problem, samples)
     stats.update(samples=found.evaluations, sampling_s=found.wall_s, sampled_worst=found.worst)
     if found.counterexample is not None:
-        return _refuted(
-            claim,
-            level,
-            problem,
-            found.counterexample,
-            stats,
-            start,
-            "sampling found a violating point",
-        )
+        return refuted(found.counterexample, "sampling found a violating point")
     if level == "sample":
-        return _undecided(
-            claim,
-            level,
-            problem,
-            stats,
-            start,
-            f"no violation at {found.evaluations} points (not a proof)",
-        )
+        return undecided(f"no violation at {found.evaluations} points (not a proof)")
     if level == "search":
         s = worst_case_search(problem, found.best_points)
         stats.update(search_starts=s.evaluations, search_s=s.wall_s, search_worst=s.worst)
         if s.counterexample is not None:
-            return _refuted(
-                claim,
-                level,
-                problem,
-                s.counterexample,
-                stats,
-                start,
-                "worst-case search found a violating point",
-            )
-        return _undecided(
-            claim,
-            level,
-            problem,
-            stats,
-            start,
-            f"worst-case search from {s.evaluations} starts found no violation "
-            f"(largest condition {s.worst:.4g}; not a proof)",
-        )
+            return refuted(s.counterexample, "worst-case search found a violating point")
+        return undecided(f"worst-case search from {s.evaluations} starts found no violation "
+                         f"(largest condition {s.worst:.4g}; not a proof)")
     budget = claim.budget
-    out = branch_and_bound(
-        problem,
-        max_boxes=max_boxes or budget["max_boxes"],
-        max_seconds=max_seconds or budget["max_seconds"],
-        progress=progress,
-    )
-    stats.update(
-        boxes_processed=out.processed,
-        boxes_proven=out.proven,
-        boxes_excluded=out.excluded,
-        max_depth=out.max_depth,
-        bnb_s=out.wall_s,
-        boxes_per_s=out.processed / out.wall_s if out.wall_s > 0 else None,
-        remaining_boxes=int(out.remaining_lo.shape[1]),
-        remaining_volume_fraction=out.remaining_volume_fraction,
-    )
-    result_leaves = out.leaves
+    out = branch_and_bound(problem, max_boxes=max_boxes or budget["max_boxes"],
+                           max_seconds=max_seconds or budget["max_seconds"], progress=progress)
+    stats.update(boxes_processed=out.processed, boxes_proven=out.proven,
+                 boxes_excluded=out.excluded, max_depth=out.max_depth, bnb_s=out.wall_s,
+                 boxes_per_s=out.processed / out.wall_s if out.wall_s > 0 else None,
+                 remaining_boxes=int(out.remaining_lo.shape[1]),
+                 remaining_volume_fraction=out.remaining_volume_fraction)
     if out.status == "refuted":
-        r = _refuted(
-            claim,
-            level,
-            problem,
-            out.counterexample,
-            stats,
-            start,
-            "branch-and-bound found a violating point",
-        )
-        r.leaves = result_leaves
-        return r
-    if out.status == "certified":
+        result = refuted(out.counterexample, "branch-and-bound found a violating point")
+    elif out.status == "certified":
         stats["wall_s"] = time.perf_counter() - start
-        return VerificationResult(
-            "certified",
-            level,
-            f"{problem.statement}: proven on "
-            f"{out.proven} boxes ({out.excluded} excluded) in "
-            f"{out.wall_s:.3g} s",
-            claim,
-            problem,
-            None,
-            stats,
-            [],
-            result_leaves,
-        )
-    r = _undecided(
-        claim,
-        level,
-        problem,
-        stats,
-        start,
-        f"{out.reason}; {out.remaining_lo.shape[1]} boxes "
-        f"({100 * out.remaining_volume_fraction:.3g} % of the volume) remain",
-    )
-    r.remaining = [
-        [out.remaining_lo[:, k].tolist(), out.remaining_hi[:, k].tolist()]
-        for k in range(min(200, out.remaining_lo.shape[1]))
-    ]
-    r.leaves = result_leaves
-    return r
+        result = VerificationResult(
+            "certified", level, f"{problem.statement}: proven on {out.proven} boxes "
+            f"({out.excluded} excluded) in {out.wall_s:.3g} s", claim, problem, None, stats)
+    else:
+        result = undecided(f"{out.reason}; {out.remaining_lo.shape[1]} boxes "
+                           f"({100 * out.remaining_volume_fraction:.3g} % of the volume) remain")
+        result.remaining = [[out.remaining_lo[:, k].tolist(), out.remaining_hi[:, k].tolist()]
+                            for k in range(min(200, out.remaining_lo.shape[1]))]
+    result.leaves = out.leaves
+    return result
 
 
 def _names(names: list[str], limit: int = 4) -> str:
