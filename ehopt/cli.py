@@ -75,7 +75,9 @@ def _simulate_args(sub) -> None:
         help=f"{' | '.join(scenario_names())} or a scenario .toml file",
     )
     p.add_argument("--controller", default="pid", help=" | ".join(controller_names()))
-    p.add_argument("--params", metavar="FILE", help="plant parameters, TOML with a [plant] table")
+    p.add_argument("--params", metavar="FILE|rig",
+                   help="plant parameters and rig effects: TOML with [plant] and optional [rig] "
+                   "tables, or the preset name 'rig' (docs/rig.md)")
     p.add_argument("--gains", metavar="FILE", help="controller gains, TOML with a [gains] table")
     p.add_argument(
         "--duration",
@@ -96,23 +98,22 @@ def _simulate_args(sub) -> None:
 
 
 def _cmd_simulate(args) -> int:
-    from .closedloop import build_closed_loop
-    from .params import PlantParams
     from .plotting import plot_eso, plot_tracking, save_figure
     from .records import atomic_write_text
     from .reproduce import eso_metrics
+    from .rig import load_params
     from .scenarios import load_scenario
     from .simulate import Simulator
 
     controller, gains = _controller_and_gains(args.controller, args.gains)
     scenario = load_scenario(args.scenario)
-    plant = _read_record(PlantParams, args.params, PlantParams())
+    params = load_params(args.params)
     if args.dt is not None:
         dt = args.dt
     else:  # for CVODES dt is the largest step, not the step
         dt = 1e-3 if args.method == "cvodes" else controller.recommended_dt
-    sim = Simulator(build_closed_loop(controller), dt=dt, method=args.method)
-    result = sim.run(plant, gains, scenario, duration=args.duration, progress=True)
+    sim = Simulator(controller, dt=dt, method=args.method, rig=params.rig)
+    result = sim.run(params.plant, gains, scenario, duration=args.duration, progress=True)
     result.metrics.update(eso_metrics(result, scenario.load_step_start, scenario.load_sine_start))
     summary = {
         "scenario": scenario.name,
@@ -128,6 +129,8 @@ def _cmd_simulate(args) -> int:
         "status": result.status,
         "message": result.message,
         "gains": gains.to_dict(),
+        "params": params.source,
+        "rig": params.rig.to_dict(),
     }
     if args.out is not None:
         stem = f"{controller.name}-{scenario.name}"

@@ -49,10 +49,15 @@ class ESO:
     names = ("x1_hat", "x2_hat", "d1_hat")
 
 
-def build_eso(x_plant: ca.SX, nominal: dict, omega) -> ESO:
-    """Build the ESO on the measured plant state ``[y, v, p1, p2]`` with the nominal model."""
+def build_eso(x_plant: ca.SX, nominal: dict, omega, *, estimated_velocity: bool = False) -> ESO:
+    """Build the ESO on the measured plant state ``[y, v, p1, p2]`` with the nominal model.
+
+    With ``estimated_velocity`` (no velocity sensor, rig option ``velocity = "eso"``) the friction
+    model f1 takes the ESO's own estimate x2_hat instead of the measured v, which is then unused.
+    """
     z = ca.vertcat(*[ca.SX.sym(n) for n in ESO.names])
-    x1, x2 = x_plant[0], x_plant[1]
+    x1 = x_plant[0]
+    x2 = z[1] if estimated_velocity else x_plant[1]
     x3 = nominal["area"] * (x_plant[2] - x_plant[3])
     innovation = x1 - z[0]
     accel_model = x3 / nominal["mass"] - design_f1(x2, nominal)

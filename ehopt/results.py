@@ -15,19 +15,30 @@ from .records import atomic_write_bytes, atomic_write_text
 __all__ = ["SimulationResult", "tracking_metrics"]
 
 
-def tracking_metrics(error: np.ndarray, u: np.ndarray) -> dict[str, float]:
-    """``max_abs_error_m``, ``rms_error_m`` and ``max_abs_u`` of recorded signals."""
+def tracking_metrics(
+    error: np.ndarray, u: np.ndarray, output_dt: float | None = None
+) -> dict[str, float]:
+    """``max_abs_error_m``, ``rms_error_m`` and ``max_abs_u`` of recorded signals.
+
+    With ``output_dt`` [s] also ``rms_du_dt``: the RMS of the difference quotient of the recorded
+    u over the output interval [V/s], the control activity (valve wear, noise passed to the valve).
+    """
     if error.size == 0:
-        return {
+        out = {
             "max_abs_error_m": float("nan"),
             "rms_error_m": float("nan"),
             "max_abs_u": float("nan"),
         }
-    return {
-        "max_abs_error_m": float(np.max(np.abs(error))),
-        "rms_error_m": float(np.sqrt(np.mean(error**2))),
-        "max_abs_u": float(np.max(np.abs(u))),
-    }
+    else:
+        out = {
+            "max_abs_error_m": float(np.max(np.abs(error))),
+            "rms_error_m": float(np.sqrt(np.mean(error**2))),
+            "max_abs_u": float(np.max(np.abs(u))),
+        }
+    if output_dt is not None:
+        du = np.diff(u) / output_dt
+        out["rms_du_dt"] = float(np.sqrt(np.mean(du**2))) if du.size else float("nan")
+    return out
 
 
 @dataclass

@@ -7,6 +7,9 @@ sample (``mapaccum``), ``chunk`` samples per call (``mapaccum`` again), outputs 
 progress bar, the finiteness check and the pressure check run. Parameters, gains and the scenario
 are inputs of the compiled code, so one compilation serves every parameter set of a structure.
 
+With a non-ideal :class:`~ehopt.rig.RigParams` (``rig=``) the simulator compiles the sampled loop of
+:mod:`ehopt.rig.sampled` instead: spool dynamics, noisy sensors, a controller held by a ZOH.
+
 Outputs are recorded every ``output_dt`` (1 ms by default) whatever the integration step, so memory
 grows with the duration, not with the number of steps.
 """
@@ -20,6 +23,7 @@ import casadi as ca
 import numpy as np
 
 from .closedloop import ClosedLoop, build_closed_loop
+from .controllers.base import Controller
 from .errors import InputError
 from .integrators import get_method
 from .jit import compile_functions
@@ -27,6 +31,7 @@ from .params import PlantParams
 from .progress import Progress
 from .records import Record
 from .results import SimulationResult, tracking_metrics
+from .rig.params import RigParams
 from .scenarios import Scenario
 
 __all__ = ["Simulator", "simulate"]
@@ -48,8 +53,8 @@ class Simulator:
 
     Parameters
     ----------
-    loop : ClosedLoop or str
-        The closed loop, or a controller name to build one.
+    loop : ClosedLoop, Controller or str
+        The closed loop, or a controller (instance or name) to build one.
     dt : float
         Integration step [s] (for ``cvodes``: the largest step).
     method : str
@@ -62,11 +67,17 @@ class Simulator:
         Compiled C (cached on disk) or CasADi's virtual machine.
     rtol, atol : float
         Tolerances of the adaptive method.
+    rig : RigParams, optional
+        Rig effects (valve dynamics, sensor noise, sampled controller, estimated velocity). The
+        default, or any ideal record, is the paper's continuous loop, computed exactly as without
+        it. Otherwise ``loop`` becomes a :class:`~ehopt.rig.loop.SampledLoop`; a fixed-step method
+        is required and ``valve_order``, ``sample_rate`` and ``velocity`` are compiled in, while
+        the other rig fields may change from run to run (``run(..., rig=...)``).
     """
 
     def __init__(
         self,
-        loop: ClosedLoop | str,
+        loop: ClosedLoop | Controller | str,
         *,
         dt: float = 1e-5,
         method: str = "rk4",
@@ -75,9 +86,12 @@ class Simulator:
         backend: str = "auto",
         rtol: float = 1e-8,
         atol: float = 1e-10,
+        rig: RigParams | None = None,
     ):
         setup_start = time.perf_counter()
-        self.loop = build_closed_loop(loop) if isinstance(loop, str) else loop
+        self.rig = RigParams() if rig is None else rig
+        if not isinstance(self.rig, RigParams):
+            raise InputError("rig", type(rig).__name__, "a RigParams record")
         self.dt = _positive("dt", dt)
         output_dt = _positive("output_dt", output_dt)
         self.method = method
@@ -88,6 +102,12 @@ class Simulator:
         if self.chunk < 1:
             raise InputError("chunk", chunk, "a whole number >= 1")
         self.rtol, self.atol = rtol, atol
+        self._sampled = None
+        if not self.rig.is_ideal:
+            self._init_sampled(loop, backend)
+            self.setup_s = time.perf_counter() - setup_start
+            return
+        self.loop = loop if isinstance(loop, ClosedLoop) else build_closed_loop(loop)
         if self._fixed is not None:
             compiled = compile_functions([self._chunk_function()], name="sim", backend=backend)
             self._run_chunk = compiled.functions["chunk"]
@@ -101,6 +121,35 @@ class Simulator:
         self.setup_s = time.perf_counter() - setup_start
 
     # -- building ----------------------------------------------------------------------------------
+    def _init_sampled(self, loop, backend: str) -> None:
+        from .rig.sampled import SampledChunks
+
+        if self._fixed is None:
+            raise InputError("method", self.method, "a fixed-step method (rk4, heun, euler) with "
+                             "rig effects (the controller is sampled)")
+        controller = loop.controller if isinstance(loop, ClosedLoop) else loop
+        self._sampled = SampledChunks(controller, self.rig, self._fixed, self.dt, self.n_sub,
+                                      self.chunk, backend)
+        self.loop = self._sampled.loop
+        self.chunk = self._sampled.chunk
+        self.backend, self.compile_s = self._sampled.backend, self._sampled.compile_s
+        self._out_map = self.loop.outputs
+
+    def _run_rig(self, rig: RigParams | None) -> RigParams:
+        """The rig record of one run: the simulator's, or one with the same compiled structure."""
+        if rig is None:
+            return self.rig
+        if not isinstance(rig, RigParams):
+            raise InputError("rig", type(rig).__name__, "a RigParams record")
+        if rig.structure() != self.rig.structure() or (self._sampled is None and not rig.is_ideal):
+            raise InputError(
+                "rig", f"valve_order, sample_rate, velocity = {rig.structure()}",
+                f"the simulator's compiled structure {self.rig.structure()} "
+                f"({'ideal' if self._sampled is None else 'sampled'}); build another Simulator "
+                "for another structure",
+            )
+        return rig
+
     def _chunk_function(self) -> ca.Function:
         loop, n_sub, n = self.loop, self.n_sub, self.chunk
         F, S = loop.symbols["rhs_split"], loop.symbols["signals"]
@@ -156,6 +205,7 @@ class Simulator:
         x0: np.ndarray | None = None,
         progress: bool = False,
         pressure_tolerance: float | None = None,
+        rig: RigParams | None = None,
     ) -> SimulationResult:
         """Simulate one scenario.
 
@@ -178,6 +228,9 @@ class Simulator:
         pressure_tolerance : float, optional
             How far [Pa] a chamber pressure may leave [p_r, p_s] before the run stops;
             1 % of p_s - p_r by default.
+        rig : RigParams, optional
+            Rig numbers of this run (noise levels and seed, valve bandwidth and damping,
+            resolutions); its structure must be the simulator's. The simulator's rig by default.
 
         Returns
         -------
@@ -186,7 +239,11 @@ class Simulator:
             finite or a pressure left its range; ``message`` names the time.
         """
         duration = scenario.duration if duration is None else _positive("duration", duration)
-        p = self.loop.pack(plant, gains, scenario, nominal)
+        rig = self._run_rig(rig)
+        if self._sampled is None:
+            p = self.loop.pack(plant, gains, scenario, nominal)
+        else:
+            p = self.loop.pack(plant, gains, scenario, rig, nominal)
         x = (
             self.loop.initial_state(plant, gains, scenario, nominal)
             if x0 is None
@@ -203,6 +260,10 @@ class Simulator:
 
         n_out = max(1, math.ceil(duration / self.output_dt - 1e-9))
         n_chunks = math.ceil(n_out / self.chunk)
+        noise = None
+        if self._sampled is not None:
+            self._check_velocity(x, scenario, p)
+            noise = self._sampled.noise(rig, n_chunks)
         y0 = np.asarray(self._out_map(x, 0.0, p)).ravel()
         times, states, outputs = [np.zeros(1)], [x[None, :]], [y0[None, :]]
         status, message, steps = "ok", "completed", 0
@@ -211,7 +272,11 @@ class Simulator:
         for k in range(n_chunks):
             t_start = k * self.chunk * self.output_dt
             T = t_start + self.output_dt * np.arange(self.chunk)
-            X, Y, taken = self._advance(x, T, p)
+            if noise is None:
+                X, Y, taken = self._advance(x, T, p)
+            else:
+                X, Y = self._sampled.advance(x, t_start, noise, k, self.dt, p)
+                taken = self.n_sub * len(T)
             keep = min(self.chunk, n_out - k * self.chunk)
             X, Y, T_end = X[:keep], Y[:keep], T[:keep] + self.output_dt
             bad, why = _first_violation(X, self.loop.state_names, p_lo, p_hi)
@@ -238,7 +303,7 @@ class Simulator:
             state_names=self.loop.state_names,
             output_names=self.loop.output_names,
         )
-        result.metrics = tracking_metrics(result["error"], result["u"])
+        result.metrics = tracking_metrics(result["error"], result["u"], self.output_dt)
         result.info = {
             "scenario": scenario.name,
             "controller": self.loop.controller.name,
@@ -250,8 +315,25 @@ class Simulator:
             "wall_s": wall,
             "compile_s": self.compile_s,
             "backend": self.backend,
+            "rig": rig.to_dict(),
         }
         return result
+
+    def _check_velocity(self, x: np.ndarray, scenario: Scenario, p: np.ndarray) -> None:
+        """With ``velocity = "eso"``, refuse a law that still acts on the measured velocity."""
+        if self.rig.velocity != "eso":
+            return
+        fn = self.loop.functions
+        n_p, n_k = self.loop.n_plant, self.loop.n_control
+        xm = x[:4]
+        du_dv = float(fn["du_dv"](xm, x[n_p:n_p + n_k], fn["signals"](0.0, p), p))
+        if du_dv != 0.0:
+            raise InputError(
+                "rig.velocity", "eso",
+                f"a law without a measured-velocity term: {self.loop.controller.name} has no ESO "
+                f"and its law depends on v (du/dv = {du_dv:g} V s/m; for the PID, set kd = 0 or "
+                "velocity = 'measured')",
+            )
 
     def _advance(self, x: np.ndarray, T: np.ndarray, p: np.ndarray):
         if self._fixed is not None:
@@ -302,6 +384,7 @@ def simulate(
     dt: float = 1e-5,
     method: str = "rk4",
     duration: float | None = None,
+    rig: RigParams | None = None,
     **kwargs,
 ) -> SimulationResult:
     """Build (or reuse from the compile cache) a simulator and run one scenario.
@@ -312,14 +395,14 @@ def simulate(
         Controller name or a built closed loop.
     plant, gains, scenario
         Defaults: :class:`PlantParams`, the controller's default gains, the low-speed scenario.
-    dt, method, duration
+    dt, method, duration, rig
         See :class:`Simulator` and :meth:`Simulator.run`.
     **kwargs
         Passed to :meth:`Simulator.run`.
     """
     from .scenarios import load_scenario
 
-    sim = Simulator(controller, dt=dt, method=method)
+    sim = Simulator(controller, dt=dt, method=method, rig=rig)
     plant = plant or PlantParams()
     gains = gains or sim.loop.controller.default_gains()
     scenario = scenario or load_scenario("low-speed")

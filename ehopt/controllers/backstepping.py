@@ -30,7 +30,7 @@ the opposite signs of the paper's eq. (39) (``adaptation="printed"`` keeps the p
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 
@@ -208,14 +208,22 @@ def derive_backstepping(
     )
 
 
-def _dependencies(ctx: ControlContext, eso_state, eso_dot, x2_dot):
+def _dependencies(ctx: ControlContext, eso_state, eso_dot, x2_dot, x1_rate=None):
     """Everything alpha may depend on, with its rate of change.
 
     The reference enters either as expressions of t (simulation) or, in the export of
     ``ehopt derive``, as free symbols x1d, x1d', ...; then ``d x1d^(k) / dt = x1d^(k+1)``.
+    When the law's velocity ``ctx.x[1]`` is the ESO's x2_hat (rig option ``velocity = "eso"``) it
+    is one of the ESO states and moves along the ESO's own dynamics, so it is not listed twice.
+    ``x1_rate`` is the rate of x1 (the law's velocity by default; the true one for diagnostics).
     """
-    deps = [ctx.x[0], ctx.x[1], eso_state, ctx.t]
-    rates = [ctx.x[1], x2_dot, eso_dot, ca.SX(1)]
+    x1_rate = ctx.x[1] if x1_rate is None else x1_rate
+    if ca.depends_on(eso_state, ctx.x[1]):
+        deps = [ctx.x[0], eso_state, ctx.t]
+        rates = [x1_rate, eso_dot, ca.SX(1)]
+    else:
+        deps = [ctx.x[0], ctx.x[1], eso_state, ctx.t]
+        rates = [x1_rate, x2_dot, eso_dot, ca.SX(1)]
     r = ctx.reference
     for k in range(len(r) - 1):
         if r[k].is_symbolic():
@@ -224,9 +232,9 @@ def _dependencies(ctx: ControlContext, eso_state, eso_dot, x2_dot):
     return ca.vertcat(*deps), ca.vertcat(*rates)
 
 
-def alpha_dot_along(alpha, ctx: ControlContext, eso_state, eso_dot, x2_dot):
+def alpha_dot_along(alpha, ctx: ControlContext, eso_state, eso_dot, x2_dot, x1_rate=None):
     """Total derivative of ``alpha`` given a value of x2' (estimated or true)."""
-    deps, rates = _dependencies(ctx, eso_state, eso_dot, x2_dot)
+    deps, rates = _dependencies(ctx, eso_state, eso_dot, x2_dot, x1_rate)
     return ca.jtimes(alpha, deps, rates)
 
 
@@ -244,9 +252,13 @@ class _RBFSMESOBase(Controller):
 
     def build(self, ctx: ControlContext, G: dict) -> ControlLaw:
         N = ctx.nominal
-        eso = build_eso(ctx.x, N, G["omega_e"])
-        bs = derive_backstepping(ctx, G, eso.state, eso.state_dot, eso.d1_hat, eso.velocity_model)
-        h = self.basis.symbolic(ca.vertcat(ctx.x[0], ctx.x[1], bs.x3))
+        estimated = ctx.velocity == "eso"
+        eso = build_eso(ctx.x, N, G["omega_e"], estimated_velocity=estimated)
+        meas = ctx  # what the law sees: with velocity = "eso", x2_hat in place of v everywhere
+        if estimated:
+            meas = replace(ctx, x=ca.vertcat(ctx.x[0], eso.state[1], ctx.x[2], ctx.x[3]))
+        bs = derive_backstepping(meas, G, eso.state, eso.state_dot, eso.d1_hat, eso.velocity_model)
+        h = self.basis.symbolic(ca.vertcat(meas.x[0], meas.x[1], bs.x3))
         n = self.basis.size
         wf = ca.vertcat(*[ca.SX.sym(f"w_f2_{j}") for j in range(n)])
         wg = ca.vertcat(*[ca.SX.sym(f"w_g_{j}") for j in range(n)])
@@ -257,7 +269,7 @@ class _RBFSMESOBase(Controller):
         raw_g = -sign * G["gamma_g"] * s2 * h * ctx.u_applied
         if self.corrected:
             # known model structure first, the networks learn what it misses
-            f2_hat = design_f2(ctx.x[0], ctx.x[1], bs.x3, N) + ca.dot(wf, h)
+            f2_hat = design_f2(meas.x[0], meas.x[1], bs.x3, N) + ca.dot(wf, h)
             bracket = (
                 -G["d_e1"] * bs.e1_dot
                 - G["d_e2"] * bs.e2_dot
@@ -306,7 +318,9 @@ class _RBFSMESOBase(Controller):
             "e3": bs.e3,
             "alpha": bs.alpha,
             "alpha_dot": bs.alpha_dot,
-            "alpha_dot_true": alpha_dot_along(bs.alpha, ctx, eso.state, eso.state_dot, x2_dot_true),
+            "alpha_dot_true": alpha_dot_along(
+                bs.alpha, meas, eso.state, eso.state_dot, x2_dot_true, x1_rate=ctx.x[1]
+            ),
             "dalpha_dx2": bs.alpha_gradient["x2"],
             "d1_hat": eso.d1_hat,
             "d1": d1_true,

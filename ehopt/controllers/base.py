@@ -57,6 +57,11 @@ class ControlContext:
         Placeholder for the true plant derivative ``[y', v', p1', p2']``, for *diagnostic outputs
         only* (e.g. the true alpha-dot); the closed loop refuses a law whose ``u`` or
         ``state_dot`` depends on it.
+    velocity : str
+        ``"measured"`` (default, the paper): the law may use ``x[1]``. ``"eso"`` (rig option, see
+        ``docs/rig.md``): a law with an ESO replaces the measured velocity by its estimate
+        x2_hat everywhere; a law without one keeps ``x[1]``, and the rig simulator refuses gains
+        through which it would still act (e.g. a PID with kd != 0).
     """
 
     t: ca.SX
@@ -65,6 +70,7 @@ class ControlContext:
     reference: list
     u_applied: ca.SX
     x_dot: ca.SX
+    velocity: str = "measured"
 
 
 @dataclass(frozen=True)
