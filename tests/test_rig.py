@@ -2,6 +2,9 @@
 
 import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -214,3 +217,15 @@ def test_cli_rig_preset_is_worse_than_ideal(capsys):
     assert rig["rms_du_dt"] > ideal["rms_du_dt"]
     assert main(["simulate", "--params", "rigg"]) == 2
     assert "params: got 'rigg'" in capsys.readouterr().err
+
+
+def test_rig_benchmark_short_mode(tmp_path):
+    """The README's rig table comes from benchmarks/bench_rig.py; its short mode runs (PID)."""
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_rig.py"
+    proc = subprocess.run([sys.executable, str(script), "--short", "--out", str(tmp_path)],
+                          check=True, timeout=300, capture_output=True, text=True)
+    data = json.loads((tmp_path / "rig_benchmark.json").read_text())
+    assert data["mode"] == "short" and len(data["runs"]) == 8
+    rig = [r for r in data["runs"] if r["case"] == "rig"]
+    assert all(r["status"] == "ok" and r["rig"]["sample_rate"] == 2000.0 for r in rig)
+    assert "| pid | high-speed |" in proc.stdout and "ZOH 2 kHz" in proc.stdout

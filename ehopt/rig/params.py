@@ -41,8 +41,8 @@ class RigParams(Record):
 
     valve_bandwidth: float = quantity(
         100.0, "Hz", lo=0.0, lo_open=True,
-        why="~100 Hz (-90 deg point) of industrial two-stage servo valves (e.g. Moog D765/G761 "
-        "data sheets: 100-200 Hz at 40 % input)",
+        why="of the order of 100 Hz (-90 deg point at +-40 % input) for industrial two-stage "
+        "servo valves (manufacturers' data sheets, e.g. Moog G761/D765)",
     )
     """Spool bandwidth f_v [Hz]: corner frequency ``w = 2 pi f_v`` of the first-order model, natural
     frequency of the second-order one. Typical: 100 Hz (industrial servo valve data sheets)."""
