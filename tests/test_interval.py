@@ -446,7 +446,7 @@ def test_vectorised_equals_separate_calls():
 def test_libm_accuracy_assumption():
     """numpy's (interval bounds) and CasADi's (its float evaluation) transcendental functions are
     within 3 ulp of the exact value on sample points; the evaluator assumes 4 ulp."""
-    mpmath = pytest.importorskip("mpmath")
+    import mpmath  # a dependency (exact confirmation), so this test never skips
     from scipy import special
 
     mpmath.mp.prec = 100

@@ -27,24 +27,40 @@ def test_suite_sizes():
 
 
 @pytest.mark.parametrize("path", FALSE, ids=[p.stem for p in FALSE])
-def test_false_claims_are_never_certified(path):
-    res = verify_claim(path, "sound", max_seconds=20)
+def test_false_claims_end_exactly_as_expected(path):
+    """Every false claim records its outcome: "refuted" where a double counterexample exists
+    (so a checker answering "undecided" to everything fails), "undecided" only where no double
+    witness can exist (a jump at 3/10, a pole at an irrational point). Never certified."""
+    claim = load_claim(path)
+    assert claim.expect in ("refuted", "undecided"), "every false claim states its outcome"
+    res = verify_claim(claim, "sound", max_seconds=20)
     assert res.status != "certified", res.message
+    assert res.status == claim.expect, res.message
     if res.status == "refuted":
         cex = res.counterexample
-        # the counterexample violates the claim in plain floating point
-        assert cex["neighbourhood"] > res.problem.level
-        assert cex["condition"] >= 0 if res.problem.strict else cex["condition"] > 0
-        assert cex["replay"]["violates_claim"] or cex["condition"] == 0.0
+        # confirmed in exact arithmetic: a violation outside the neighbourhood, or undefined
+        assert cex["exact"]["kind"] in ("condition", "domain")
+        if cex["exact"]["kind"] == "condition":
+            c_lo, _ = cex["exact"]["condition_enclosure"]
+            assert c_lo >= 0 if res.problem.strict else c_lo > 0
+            assert cex["exact"]["neighbourhood_enclosure"][0] > res.problem.level
 
 
 @pytest.mark.parametrize("path", TRUE, ids=[p.stem for p in TRUE])
-def test_true_claims_are_certified_within_their_budget(path):
+def test_true_claims_end_as_expected_within_their_budget(path):
+    """True claims are certified, or undecided where floating point cannot close them (the
+    near misses), never refuted: their float violations are not confirmed exactly."""
     claim = load_claim(path)
     res = verify_claim(claim, "sound")
-    assert res.status == "certified", res.message
-    # "within a stated time": the claim's budget; exceeding it ends the check undecided
-    assert res.stats["remaining_boxes"] == 0
+    assert res.status != "refuted", res.message
+    assert res.status == (claim.expect or "certified"), res.message
+    if res.status == "certified":
+        # "within a stated time": the claim's budget; exceeding it ends the check undecided
+        assert res.stats["remaining_boxes"] == 0
+    else:  # a near miss: floating point alone would have refuted this true claim
+        from ehopt.verify.search import sample
+
+        assert sample(res.problem, 2**12).counterexample is not None
 
 
 def _lmi_lyapunov_matrix(A: np.ndarray) -> np.ndarray:
@@ -98,7 +114,7 @@ def test_levels_on_a_thin_counterexample():
 
 
 def test_undecided_reports_remaining_boxes():
-    res = verify_claim(HERE / "claims" / "false" / "sqrt-outside-domain.toml", "sound",
+    res = verify_claim(HERE / "claims" / "false" / "jump-sign-not-a-double.toml", "sound",
                        max_seconds=2)
     assert res.status == "undecided"
     assert res.stats["remaining_boxes"] > 0 and 0 < res.stats["remaining_volume_fraction"] <= 1
@@ -186,7 +202,8 @@ def test_parser_precedence_and_functions():
     assert float(f(a, b)) == pytest.approx(0.5 * a**2 + 0.5 * b**2 - np.arctan(2 * a) / np.pi
                                            + -(b**3))
     for bad in ("__import__('os')", "x.real", "x[0]", "x if y else 1", "lambda: 1", "'s'",
-                "min(x)", "exp(x, y)", "x < y", "abs(x, y=1)", "1e999"):
+                "min(x)", "exp(x, y)", "x < y < 1", "x is y", "abs(x, y=1)", "1e999",
+                "if_else(x, y)", "log(0)", "1/(2 - 2)", "sqrt(-pi)"):
         with pytest.raises(InputError):
             parse_expression(bad, {"x": x, "y": y})
 
@@ -250,7 +267,7 @@ def test_cli_verify_exit_codes(capsys, tmp_path):
     assert main(["verify", str(tmp_path / "bad.toml"), "--json"]) == 1
     out = capsys.readouterr().out.strip().splitlines()[-1]
     assert json.loads(out)["status"] == "refuted"
-    shutil.copy(HERE / "claims" / "false" / "sqrt-outside-domain.toml", tmp_path / "undec.toml")
+    shutil.copy(HERE / "claims" / "false" / "jump-sign-not-a-double.toml", tmp_path / "undec.toml")
     assert main(["verify", str(tmp_path / "undec.toml"), "--max-seconds", "1", "--no-write"]) == 3
     assert not (tmp_path / "undec.cert.json").exists()
     assert main(["verify", str(tmp_path / "missing.toml")]) == 2

@@ -65,6 +65,7 @@ class BnBOutcome:
     wall_s: float = 0.0
     reason: str = ""
     max_depth: int = 0
+    confirmation: object = None
 
 
 class _LeafSample:
@@ -118,17 +119,25 @@ def branch_and_bound(
     """
     start = time.perf_counter()
     n = len(problem.names)
-    F = IntervalFunction(problem.check)
-    grad = ca.Function("grad", [problem.z], [ca.gradient(problem.condition, problem.z)])
-    Gi = IntervalFunction(grad)
-    point = problem.check.map(3 * batch, "serial")
+    sound = problem.sound
+    # the exact form: constants as symbols with their enclosures, domain conditions as outputs
+    F = IntervalFunction(sound.check_function(), track_jumps=True)
+    Gi = IntervalFunction(sound.gradient_function())
+    p_lo, p_hi = sound.p_lo[:, None], sound.p_hi[:, None]
+    dom_strict = sound.domain_strict[:, None]
+    point = _Mapped(problem.check)
+    dom_point = _Mapped(sound.domain_point_function()) if sound.domain else None
     lo0, hi0 = problem.lo.astype(float), problem.hi.astype(float)
     width0 = hi0 - lo0
     scale = np.where(width0 > 0, width0, 1.0)
     collapsible = np.zeros(n, dtype=bool)
-    collapsible[problem.n_states :] = True  # inputs: the neighbourhood never depends on them
-    if not problem.strict:
-        collapsible[:] = True  # a bound claim has no neighbourhood: every variable may collapse
+    # inputs the neighbourhood does not depend on (a bound claim has none: all variables)
+    for i in range(n):
+        zi = problem.z[i]
+        collapsible[i] = (not problem.strict) or (
+            i >= problem.n_states and not ca.depends_on(problem.neighbourhood, zi)
+            and not ca.depends_on(sound.neighbourhood, zi))
+    confirm_budget = [_CONFIRMATIONS]
     queue_lo, queue_hi, queue_depth = [lo0[:, None]], [hi0[:, None]], [np.zeros(1, dtype=int)]
     stuck_lo, stuck_hi = [], []
     out = BnBOutcome(status="undecided")
@@ -161,9 +170,12 @@ def branch_and_bound(
         B = lo.shape[1]
         out.processed += B
         out.max_depth = max(out.max_depth, int(depth.max()))
-        (c_lo, n_lo), (c_hi, n_hi) = _pair(F([lo], [hi]))
-        excluded = (n_hi <= level) if problem.strict else np.zeros(B, dtype=bool)
-        proven = ~excluded & ((c_hi < 0) if problem.strict else (c_hi <= 0))
+        (c_lo, n_lo, d_lo), (c_hi, n_hi, d_hi) = _triple(F([lo, p_lo], [hi, p_hi]))
+        # every domain condition of the claim as written holds on the whole box
+        domain_ok = np.all(np.where(dom_strict, d_lo > 0, d_lo >= 0), axis=0)
+        continuous = ~F.jumps[0][0] & np.isfinite(c_lo) & np.isfinite(c_hi) & domain_ok
+        excluded = domain_ok & ((n_hi <= level) if problem.strict else np.zeros(B, dtype=bool))
+        proven = domain_ok & ~excluded & ((c_hi < 0) if problem.strict else (c_hi <= 0))
         open_ = ~(excluded | proven)
         out.excluded += int(excluded.sum())
         out.proven += int(proven.sum())
@@ -171,19 +183,26 @@ def branch_and_bound(
         leaves.add("proven", lo[:, proven], hi[:, proven])
         if open_.any():
             lo, hi, depth = lo[:, open_], hi[:, open_], depth[open_]
-            cex = _counterexample(problem, point, lo, hi, batch)
+            continuous = continuous[open_]
+            cex = _counterexample(problem, (point, dom_point, dom_strict), lo, hi, batch,
+                                  confirm_budget)
             if cex is not None:
                 queue_lo.append(lo)
                 queue_hi.append(hi)
                 queue_depth.append(depth)
-                return finish("refuted", "a point violates the claim in floating point", cex)
-            lo, hi, changed = _collapse(Gi, lo, hi, collapsible)
+                out.confirmation = cex[1]
+                return finish("refuted", "a point violates the claim in exact arithmetic",
+                              cex[0])
+            # collapse only where the condition is proven continuous (and defined) on the box:
+            # a derivative says nothing across a jump of sign, if_else, a comparison, atan2...
+            lo, hi, changed = _collapse(Gi, lo, hi, collapsible, continuous, p_lo, p_hi)
             if changed.any():  # a face of the box: evaluate it again before splitting
                 queue_lo.append(lo[:, changed])
                 queue_hi.append(hi[:, changed])
                 queue_depth.append(depth[changed])
                 lo, hi, depth = lo[:, ~changed], hi[:, ~changed], depth[~changed]
-            lo1, hi1, lo2, hi2, tiny = _split(Gi, lo, hi, scale, width0)
+            lo1, hi1, lo2, hi2, tiny = _split(Gi, lo, hi, scale, width0, continuous[~changed],
+                                              p_lo, p_hi)
             if tiny.any():  # cannot be split further in floating point: give up on these
                 leaves.add("open", lo[:, tiny], hi[:, tiny])
                 stuck_lo.append(lo[:, tiny])
@@ -205,49 +224,89 @@ def branch_and_bound(
     return finish("certified", "every box proven or excluded")
 
 
-def _pair(result):
+class _Mapped:
+    """A Function evaluated on many points at once, mapped to the next power of two (converting
+    a padded array of the largest batch costs more than the evaluation)."""
+
+    def __init__(self, f):
+        self.f, self.maps = f, {}
+
+    def __call__(self, pts):
+        m = pts.shape[1]
+        size = 1 << max(0, (m - 1).bit_length())
+        if size not in self.maps:
+            self.maps[size] = self.f.map(size, "serial")
+        if m < size:
+            pts = np.hstack([pts, np.repeat(pts[:, :1], size - m, axis=1)])
+        res = self.maps[size](pts)
+        res = res if isinstance(res, (list, tuple)) else [res]
+        return [np.asarray(v)[:, :m] for v in res]
+
+
+def _triple(result):
     lo, hi = result
-    return (lo[0][0], lo[1][0]), (hi[0][0], hi[1][0])
+    return (lo[0][0], lo[1][0], lo[2]), (hi[0][0], hi[1][0], hi[2])
 
 
-def _counterexample(problem, point_fn, lo, hi, batch):
-    """Centre and two corners of each open box, evaluated in floating point."""
+_CONFIRMATIONS = 64  # exact confirmations tried per search (each costs a few milliseconds)
+
+
+def _counterexample(problem, point_fn, lo, hi, batch, budget):
+    """Centre and two corners of each open box, evaluated in floating point; the worst violating
+    points are then confirmed in exact arithmetic (:mod:`ehopt.verify.exact`). Returns
+    ``(point, confirmation)`` or None."""
     pts = np.hstack([0.5 * (lo + hi), lo, hi])
-    m = pts.shape[1]
-    if m < 3 * batch:  # pad to the mapped size
-        pts = np.hstack([pts, np.repeat(pts[:, :1], 3 * batch - m, axis=1)])
-    cond, neigh = (np.asarray(v).ravel()[:m] for v in point_fn(pts))
-    bad = problem.violates(cond, neigh)
-    if not bad.any():
+    point_fn, dom_fn, dom_strict = point_fn
+    cond, neigh = (np.asarray(v).ravel() for v in point_fn(pts))
+    # candidates: float violations, and points where the claim as written may be undefined
+    undefined = np.isnan(cond)
+    if dom_fn is not None:
+        dom = np.asarray(dom_fn(pts)[0])
+        undefined |= np.any(np.where(dom_strict, ~(dom > 0), ~(dom >= 0)), axis=0)
+    bad = problem.violates(cond, neigh) | undefined
+    if not bad.any() or budget[0] <= 0:
         return None
-    k = int(np.argmax(np.where(bad, cond, -np.inf)))
-    return pts[:, k].copy()
+    score = np.where(undefined, np.inf, np.where(bad, cond, -np.inf))
+    order = np.argsort(score)[::-1][: min(4, int(bad.sum()))]
+    for k in order:
+        if budget[0] <= 0:
+            break
+        budget[0] -= 1
+        z = pts[:, k].copy()
+        c = problem.confirm(z)
+        if c.confirmed:
+            return z, c
+    return None
 
 
-def _collapse(Gi, lo, hi, collapsible):
-    """Collapse variables in which the condition is monotone to the face where it is largest.
+def _collapse(Gi, lo, hi, collapsible, continuous, p_lo, p_hi):
+    """Collapse variables in which the condition is monotone to the face where it is largest,
+    on the boxes where it is proven continuous and defined.
 
     Returns the new bounds and which boxes changed (those must be evaluated again).
     """
-    if not collapsible.any() or lo.shape[1] == 0:
+    if not collapsible.any() or lo.shape[1] == 0 or not continuous.any():
         return lo, hi, np.zeros(lo.shape[1], dtype=bool)
-    (g_lo,), (g_hi,) = Gi([lo], [hi])
-    inc = (g_lo >= 0) & collapsible[:, None] & (hi > lo)
-    dec = (g_hi <= 0) & collapsible[:, None] & (hi > lo) & ~inc
+    (g_lo,), (g_hi,) = Gi([lo, p_lo], [hi, p_hi])
+    ok = collapsible[:, None] & (hi > lo) & continuous[None, :]
+    inc = (g_lo >= 0) & ok
+    dec = (g_hi <= 0) & ok & ~inc
     new_lo = np.where(inc, hi, lo)
     new_hi = np.where(dec, lo, hi)
     return new_lo, new_hi, (inc | dec).any(axis=0)
 
 
-def _split(Gi, lo, hi, scale, width0):
-    """Bisect each box along its smear-maximising dimension."""
-    (g_lo,), (g_hi,) = Gi([lo], [hi])
+def _split(Gi, lo, hi, scale, width0, continuous, p_lo, p_hi):
+    """Bisect each box along its smear-maximising dimension (a heuristic: any choice is sound);
+    where the condition may jump the smear is blind to the jump, so the widest dimension is
+    split instead."""
+    (g_lo,), (g_hi,) = Gi([lo, p_lo], [hi, p_hi])
     width = hi - lo
     g = np.maximum(np.abs(g_lo), np.abs(g_hi))
     smear = np.where(width > 0, width * np.where(np.isfinite(g), g, np.inf), -1.0)
     rel = np.where(width0[:, None] > 0, width / scale[:, None], 0.0)
     # fall back to the widest relative dimension where the smear says nothing useful
-    bad = ~np.isfinite(smear).all(axis=0) | (smear.max(axis=0) <= 0)
+    bad = ~np.isfinite(smear).all(axis=0) | (smear.max(axis=0) <= 0) | ~continuous
     dim = np.where(
         bad, np.argmax(rel, axis=0), np.argmax(np.where(np.isfinite(smear), smear, np.inf), axis=0)
     )

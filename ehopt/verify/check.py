@@ -218,22 +218,37 @@ def verify_claim(
         return refuted(np.array(elim["counterexample"]["z"]),
                        f"V' depends on the states to eliminate ({_names(elim['targets'])}): "
                        "their terms do not cancel")
+    if elim.get("undecided"):
+        return undecided(f"cannot eliminate {_names(elim['targets'])}: {elim['reason']}")
     from .bnb import branch_and_bound
     from .search import sample, worst_case_search
 
+    unconfirmed = []
+
+    def exact(z):
+        """A float counterexample counts only when confirmed in exact arithmetic."""
+        if z is None:
+            return False
+        c = problem.confirm(z)
+        if not c.confirmed:
+            unconfirmed.append(c.detail)
+        return c.confirmed
+
     found = sample(problem, samples)
     stats.update(samples=found.evaluations, sampling_s=found.wall_s, sampled_worst=found.worst)
-    if found.counterexample is not None:
+    if exact(found.counterexample):
         return refuted(found.counterexample, "sampling found a violating point")
+    note = (f"; a float violation was {unconfirmed[0]}" if unconfirmed else "")
     if level == "sample":
-        return undecided(f"no violation at {found.evaluations} points (not a proof)")
+        return undecided(f"no violation at {found.evaluations} points (not a proof){note}")
     if level == "search":
         s = worst_case_search(problem, found.best_points)
         stats.update(search_starts=s.evaluations, search_s=s.wall_s, search_worst=s.worst)
-        if s.counterexample is not None:
+        if exact(s.counterexample):
             return refuted(s.counterexample, "worst-case search found a violating point")
+        note = (f"; a float violation was {unconfirmed[-1]}" if unconfirmed else "")
         return undecided(f"worst-case search from {s.evaluations} starts found no violation "
-                         f"(largest condition {s.worst:.4g}; not a proof)")
+                         f"(largest condition {s.worst:.4g}; not a proof){note}")
     budget = claim.budget
     out = branch_and_bound(problem, max_boxes=max_boxes or budget["max_boxes"],
                            max_seconds=max_seconds or budget["max_seconds"], progress=progress)
@@ -243,7 +258,10 @@ def verify_claim(
                  remaining_boxes=int(out.remaining_lo.shape[1]),
                  remaining_volume_fraction=out.remaining_volume_fraction)
     if out.status == "refuted":
-        result = refuted(out.counterexample, "branch-and-bound found a violating point")
+        how = ("branch-and-bound found a point where the claim is undefined"
+               if out.confirmation is not None and out.confirmation.kind == "domain"
+               else "branch-and-bound found a violating point")
+        result = refuted(out.counterexample, how)
     elif out.status == "certified":
         stats["wall_s"] = time.perf_counter() - start
         result = VerificationResult(
@@ -271,6 +289,9 @@ def _undecided(claim, level, problem, stats, start, message) -> VerificationResu
 
 def _refuted(claim, level, problem, z, stats, start, how) -> VerificationResult:
     x, w = problem.split_point(np.asarray(z, dtype=float))
+    confirmation = problem.confirm(z)
+    if not confirmation.confirmed:  # never report a refutation that exact arithmetic denies
+        raise AssertionError(f"unconfirmed counterexample reached _refuted: {confirmation}")
     cond, neigh = (float(v) for v in problem.check(z))
     V, Vdot = (float(v) for v in problem.lyapunov(x, w))
     point = dict(zip(problem.system.states, x.tolist()))
@@ -282,6 +303,9 @@ def _refuted(claim, level, problem, z, stats, start, how) -> VerificationResult:
         "condition": cond,
         "neighbourhood": neigh,
         "level": problem.level,
+        "exact": {"kind": confirmation.kind, "detail": confirmation.detail,
+                  "condition_enclosure": confirmation.condition,
+                  "neighbourhood_enclosure": confirmation.neighbourhood},
         "replay": replay(problem, x, w),
     }
     stats["wall_s"] = time.perf_counter() - start
@@ -290,7 +314,10 @@ def _refuted(claim, level, problem, z, stats, start, how) -> VerificationResult:
     where = ", ".join(f"{k} = {v:.6g}" for k, v in shown[:6])
     if len(shown) > 6:
         where += f", ... ({len(shown)} variables, all in the certificate)"
-    msg = f"{how}: condition = {cond:.6g} (claim needs {rel} 0) at {where}"
+    if confirmation.kind == "domain":
+        msg = f"{how} ({confirmation.detail.removeprefix('undefined ')[1:-1]}) at {where}"
+    else:
+        msg = f"{how}: condition = {cond:.6g} (claim needs {rel} 0) at {where}"
     return VerificationResult("refuted", level, msg, claim, problem, cex, stats)
 
 
@@ -312,7 +339,8 @@ def replay(problem: Problem, x0: np.ndarray, w: np.ndarray, steps: int = 200) ->
             [ca.jacobian(problem.system.f, problem.system.x)],
         )(x0, w)
     )
-    rho = float(np.max(np.abs(np.linalg.eigvals(J)))) if J.size else 0.0
+    # (a counterexample where the claim is undefined may have a NaN Jacobian)
+    rho = float(np.max(np.abs(np.linalg.eigvals(J)))) if J.size and np.isfinite(J).all() else 0.0
     speed = max(abs(Vd0), abs(cond0), 1e-300)
     horizon = float(np.clip(0.1 * (abs(V0) + 1e-12) / speed, 1e-12, 1.0))
     if rho > 0:

@@ -35,7 +35,7 @@ import fnmatch
 import hashlib
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import casadi as ca
@@ -43,7 +43,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..records import read_toml
-from .expr import parse_expression
+from .expr import collecting, parse_expression
+from .sound import SoundForm
 from .systems import SYSTEMS, System, build_system
 
 __all__ = ["Claim", "Problem", "load_claim", "CONDITIONS"]
@@ -208,6 +209,7 @@ class Problem:
     statement: str = ""
     bound_rate: float | None = None
     bound_offset: float | None = None
+    sound: SoundForm | None = None
 
     @classmethod
     def from_claim(cls, claim: Claim) -> Problem:
@@ -228,13 +230,29 @@ class Problem:
             spec["rbf"] = claim.data["rbf"]
         for k in [k for k, v in spec.items() if v is None]:
             del spec[k]
-        system = build_system(spec)
-        names = system.names
-        V = parse_expression(t["lyapunov"], names, field="claim.lyapunov")
+        # Parse inside a collector: constants that are not doubles become symbols, and the
+        # domain of every expression as written is recorded (see expr.py and sound.py).
+        strict = t.get("condition", "decrease") != "bound"
+        with collecting() as col:
+            system = build_system(spec)
+            names = system.names
+            V_raw = parse_expression(t["lyapunov"], names, field="claim.lyapunov")
+            if not strict:
+                rate_raw = parse_expression(str(t.get("rate", 0.0)), names, field="claim.rate")
+                offset_raw = parse_expression(str(t.get("offset", 0.0)), names,
+                                              field="claim.offset")
+                text = None
+                neigh_raw = ca.SX(1.0)  # > level everywhere: no region is excluded
+            else:
+                text = t.get("neighbourhood", t["lyapunov"])
+                neigh_raw = parse_expression(text, names, field="claim.neighbourhood")
+                rate_raw = offset_raw = ca.SX(0.0)
+        sound = SoundForm.build(system, col, V_raw, neigh_raw, rate_raw, offset_raw, strict)
+        system = replace(system, f=col.nearest(system.f))  # the float system: nearest doubles
+        V = col.nearest(V_raw)
         Vdot = ca.mtimes(ca.jacobian(V, system.x), system.f)
-        if t.get("condition", "decrease") == "bound":
-            rate = parse_expression(str(t.get("rate", 0.0)), names, field="claim.rate")
-            offset = parse_expression(str(t.get("offset", 0.0)), names, field="claim.offset")
+        if not strict:
+            rate, offset = col.nearest(rate_raw), col.nearest(offset_raw)
             for what, e in (("claim.rate", rate), ("claim.offset", offset)):
                 if ca.depends_on(e, ca.vertcat(system.x, system.w)):
                     raise InputError(
@@ -244,19 +262,16 @@ class Problem:
                     )
             condition = Vdot + rate * V - offset
             bound_rate, bound_offset = float(ca.evalf(rate)), float(ca.evalf(offset))
-            neighbourhood = ca.SX(1.0)  # > level everywhere: no region is excluded
+            neighbourhood = ca.SX(1.0)
             level = 0.0
-            strict = False
             statement = (
-                f"V' <= -({float(ca.evalf(rate)):.6g}) V + {float(ca.evalf(offset)):.6g}"
+                f"V' <= -({bound_rate:.6g}) V + {bound_offset:.6g}"
                 " on the whole box"
             )
         else:
-            text = t.get("neighbourhood", t["lyapunov"])
-            neighbourhood = parse_expression(text, names, field="claim.neighbourhood")
+            neighbourhood = col.nearest(neigh_raw)
             level = float(t.get("level", 0.0))
             condition = Vdot
-            strict = True
             bound_rate = bound_offset = None
             statement = f"V' < 0 on the box wherever {text} > {level:.6g}"
 
@@ -275,7 +290,8 @@ class Problem:
         if targets:
             from .eliminate import eliminate
 
-            condition, eliminated = eliminate(system, condition, neighbourhood, targets, claim)
+            condition, eliminated = eliminate(system, sound, condition, neighbourhood, targets,
+                                              claim)
             keep = [s for s in system.states if s not in targets]
         for s in keep:
             if s not in claim.states:
@@ -309,12 +325,15 @@ class Problem:
         zs = [xs[s] for s in keep] + [ws[s] for s in system.inputs]
         z = ca.vertcat(*zs)
         names_z = tuple(keep) + tuple(system.inputs)
+        zero = ca.vertcat(*[xs[s] for s in targets]) if targets else None
+        values = [0.0] * len(targets)
         if targets:  # eliminated states are gone from the condition: set them to 0 elsewhere
-            zero = ca.vertcat(*[xs[s] for s in targets])
             neighbourhood = ca.substitute(neighbourhood, zero, ca.DM.zeros(zero.numel()))
             if eliminated.get("failed"):  # they matter: fix them at the counterexample's values
                 vals = eliminated["counterexample_values"]
-                condition = ca.substitute(condition, zero, ca.DM([vals[s] for s in targets]))
+                values = [vals[s] for s in targets]
+                condition = ca.substitute(condition, zero, ca.DM(values))
+        sound.reduce(z, None, zero, values, eliminated.get("sound_condition"))
         lo = np.array(
             [claim.states[s][0] for s in keep] + [claim.inputs[s][0] for s in system.inputs]
         )
@@ -348,8 +367,9 @@ class Problem:
             check=check,
             rhs=rhs,
             lyapunov=lyap,
-            eliminated=eliminated,
+            eliminated={k: v for k, v in eliminated.items() if k != "sound_condition"},
             statement=statement,
+            sound=sound,
             bound_rate=bound_rate,
             bound_offset=bound_offset,
         )
@@ -359,6 +379,13 @@ class Problem:
         outside = neigh > self.level
         bad = cond >= 0 if self.strict else cond > 0
         return outside & bad
+
+    def confirm(self, z: np.ndarray):
+        """Whether the point z violates the claim in exact arithmetic (see exact.confirm)."""
+        from .exact import confirm
+
+        x, w = self.split_point(np.asarray(z, dtype=float))
+        return confirm(self.sound, x, w, strict=self.strict, level=self.level)
 
     def split_point(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Full state (eliminated states at 0) and inputs of a point z."""

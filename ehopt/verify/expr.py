@@ -1,20 +1,43 @@
 """A small, safe parser from expression strings (in claim files) to CasADi SX.
 
 Grammar: numbers, names, ``+ - * / ** ^`` (``^`` is a power, as in most papers), unary minus,
-parentheses and the functions in :data:`FUNCTIONS`. Nothing else of Python is accepted (no
-attributes, subscripts, comparisons, keywords), so a claim file cannot run code.
+parentheses, single comparisons ``< <= > >= == !=`` (1 when true, 0 when false), the functions
+in :data:`FUNCTIONS` and ``if_else(c, a, b)`` (``a`` where ``c`` is nonzero, else ``b``). Nothing
+else of Python is accepted (no attributes, subscripts, keywords), so a claim file cannot run code.
+
+Exact semantics (see docs/verification.md, "Soundness rules")
+--------------------------------------------------------------
+* A literal denotes its exact decimal value (``0.1`` is 1/10, not the double nearest it); ``pi``
+  and ``e`` are the real constants; a name bound to a number (gains, parameters, ``[constants]``)
+  denotes that double exactly.
+* Constant subexpressions are folded *exactly*: rationals with :class:`fractions.Fraction`
+  (``(1e16 + 1) - 1e16`` is 1, not 0), everything else (``pi``, ``sqrt(2)``, ``exp(1)``...) as an
+  mpmath interval. A constant whose value is a double becomes that double; any other becomes a
+  fresh symbol registered with the active :class:`Collector` (its exact value and an outward
+  rounded double interval), so the sound levels never use a rounded value. Without a collector
+  (callers that only want numbers) such a constant becomes the double nearest its value.
+* The *domain* of the expression as written (before CasADi simplifies ``sqrt(x)*sqrt(x)`` to
+  ``x`` or ``0*log(x)`` to ``0``) is collected as conditions ``g > 0`` or ``g >= 0``: arguments
+  of ``sqrt``, ``log``, ``asin``/``acos``, bases of fractional or negative powers, divisors,
+  ``tan`` poles (``|cos(a)| > 0``), ``atan2(0, 0)``. Both branches of ``if_else`` count.
 """
 
 from __future__ import annotations
 
 import ast
+import contextvars
 import math
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from fractions import Fraction
 
 import casadi as ca
+import mpmath
 
 from ..errors import InputError
 
-__all__ = ["parse_expression", "FUNCTIONS", "CONSTANTS"]
+__all__ = ["parse_expression", "FUNCTIONS", "CONSTANTS", "Collector", "collecting", "Constant",
+           "Domain", "EXACT_PREC", "ivprec"]
 
 FUNCTIONS = {
     "sqrt": ca.sqrt,
@@ -23,6 +46,8 @@ FUNCTIONS = {
     "sin": ca.sin,
     "cos": ca.cos,
     "tan": ca.tan,
+    "asin": ca.asin,
+    "acos": ca.acos,
     "atan": ca.atan,
     "arctan": ca.atan,
     "tanh": ca.tanh,
@@ -33,12 +58,150 @@ FUNCTIONS = {
     "atan2": ca.atan2,
     "cosh": ca.cosh,
     "sinh": ca.sinh,
+    "if_else": lambda c, a, b: ca.if_else(c, a, b),
 }
 """Functions usable in expressions, with their number of arguments checked at parse time."""
 
-_ARITY = {"min": 2, "max": 2, "atan2": 2}
+_ARITY = {"min": 2, "max": 2, "atan2": 2, "if_else": 3}
 CONSTANTS = {"pi": math.pi, "e": math.e}
 _MAX_LENGTH = 20000
+EXACT_PREC = 256
+"""Bits of the mpmath intervals that hold irrational constants (and of exact confirmation)."""
+_MAX_POW = 4096  # largest integer exponent folded exactly (beyond it: an interval)
+
+_COMPARE = {ast.Lt: ca.lt, ast.LtE: ca.le, ast.Gt: ca.gt, ast.GtE: ca.ge, ast.Eq: ca.eq,
+            ast.NotEq: ca.ne}
+
+
+@contextmanager
+def ivprec(prec: int):
+    """Set the working precision of mpmath's interval context (it has no workprec)."""
+    old = mpmath.iv.prec
+    mpmath.iv.prec = max(prec, old)
+    try:
+        yield
+    finally:
+        mpmath.iv.prec = old
+
+
+@dataclass(frozen=True)
+class Constant:
+    """A constant of a claim that is not a double: a symbol standing for an exact real.
+
+    Attributes
+    ----------
+    symbol : casadi.SX
+        The scalar symbol in the expressions.
+    text : str
+        The constant as written.
+    lo, hi, nearest : float
+        Outward rounded double enclosure and the double nearest the value.
+    exact : Fraction or None
+        The value, when it is rational.
+    """
+
+    symbol: ca.SX
+    text: str
+    lo: float
+    hi: float
+    nearest: float
+    exact: Fraction | None
+    _ev: object = field(repr=False, compare=False, default=None)
+
+    def interval(self, prec: int = EXACT_PREC):
+        """A rigorous mpmath interval of the value at ``prec`` bits."""
+        with ivprec(prec):
+            return self._ev()
+
+
+@dataclass(frozen=True)
+class Domain:
+    """A domain condition of an expression as written: ``expr > 0`` (strict) or ``>= 0``."""
+
+    expr: ca.SX
+    strict: bool
+    what: str
+
+
+@dataclass
+class Collector:
+    """Constants and domain conditions gathered while parsing (see :func:`collecting`)."""
+
+    constants: list[Constant] = field(default_factory=list)
+    domain: list[Domain] = field(default_factory=list)
+    _by_key: dict = field(default_factory=dict)
+
+    @property
+    def symbols(self) -> ca.SX:
+        return ca.vertcat(*[c.symbol for c in self.constants]) if self.constants else ca.SX(0, 1)
+
+    def nearest(self, expr):
+        """``expr`` with every constant symbol replaced by the double nearest its value."""
+        if not self.constants:
+            return expr
+        return ca.substitute(expr, self.symbols, ca.DM([c.nearest for c in self.constants]))
+
+
+_ACTIVE: contextvars.ContextVar[Collector | None] = contextvars.ContextVar("ehopt_collector",
+                                                                          default=None)
+
+
+@contextmanager
+def collecting():
+    """Collect the constants and domain conditions of every expression parsed in the block."""
+    c = Collector()
+    token = _ACTIVE.set(c)
+    try:
+        yield c
+    finally:
+        _ACTIVE.reset(token)
+
+
+# -- exact constants -------------------------------------------------------------------------
+class _Const:
+    """An exact constant during parsing: a rational (``frac``) or an mpmath interval closure."""
+
+    __slots__ = ("frac", "ev", "text")
+
+    def __init__(self, frac: Fraction | None, ev, text: str):
+        self.frac, self.ev, self.text = frac, ev, text
+
+    @classmethod
+    def rational(cls, q: Fraction, text: str):
+        return cls(q, lambda: mpmath.iv.mpf(q.numerator) / q.denominator, text)
+
+    def interval(self, prec: int = EXACT_PREC):
+        with ivprec(prec):
+            return self.ev()
+
+
+def _outward(enc) -> tuple[float, float]:
+    """Outward rounded double bounds of an mpmath interval."""
+    from mpmath.libmp import to_float
+
+    return to_float(enc._mpi_[0], rnd="f"), to_float(enc._mpi_[1], rnd="c")
+
+
+def _sign_of(c: _Const, field_: str, text: str) -> int:
+    """-1, 0 or 1, decided exactly; InputError when an interval cannot decide it."""
+    if c.frac is not None:
+        return (c.frac > 0) - (c.frac < 0)
+    v = c.interval()
+    if v.a > 0:
+        return 1
+    if v.b < 0:
+        return -1
+    raise InputError(field_, text, f"constants whose sign can be decided ({c.text})")
+
+
+def _rational_power(base: Fraction, n: int) -> Fraction | None:
+    if abs(n) > _MAX_POW or (base.numerator.bit_length() + base.denominator.bit_length()) * abs(
+        n
+    ) > 200_000:
+        return None
+    if n < 0 and base == 0:
+        return None
+    return base**n
 
 
 def parse_expression(
@@ -58,7 +221,8 @@ def parse_expression(
     Raises
     ------
     InputError
-        On a syntax error, an unknown name or function, or any construct outside the grammar.
+        On a syntax error, an unknown name or function, any construct outside the grammar, or a
+        constant outside a function's domain (``log(0)``, ``1/0``).
     """
     if not isinstance(text, str):
         raise InputError(field, text, "an expression string")
@@ -74,10 +238,54 @@ def parse_expression(
     except (ValueError, MemoryError, RecursionError) as exc:
         raise InputError(field, text, f"a valid expression ({type(exc).__name__})") from None
     valid = ", ".join(sorted(names)) or "none"
+    collector = _ACTIVE.get()
+    iv = mpmath.iv
+
+    def fail(expected):
+        raise InputError(field, text, expected)
+
+    def sx(v, node=None):
+        """Materialise a value (SX or exact constant) as SX."""
+        if not isinstance(v, _Const):
+            return v
+        if v.frac is not None:
+            f = float(v.frac) if abs(v.frac) < 2**1024 else math.inf
+            if math.isfinite(f) and Fraction(f) == v.frac:
+                return ca.SX(f)  # exactly a double
+        enc = v.interval()
+        lo, hi = _outward(enc)
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            fail(f"constants within the double range ({v.text})")
+        mid = float(v.frac) if v.frac is not None else 0.5 * (lo + hi)
+        if collector is None:
+            return ca.SX(mid)
+        key = ("q", v.frac) if v.frac is not None else ("t", v.text)
+        c = collector._by_key.get(key)
+        if c is None:
+            sym = ca.SX.sym(f"const_{len(collector.constants)}")
+            c = Constant(sym, v.text, lo, hi, mid, v.frac, v.ev)
+            collector.constants.append(c)
+            collector._by_key[key] = c
+        return c.symbol
+
+    def need(expr_sx, strict, what):
+        if collector is not None:
+            collector.domain.append(Domain(expr_sx, strict, what))
+
+    one_line = "\n" not in source and source.isascii()
+
+    def seg(node):
+        if one_line:  # offsets are byte offsets, equal to character offsets for ASCII
+            return source[node.col_offset : node.end_col_offset]
+        return ast.get_source_segment(source, node) or "?"
+
+    def check_const(ok: bool, what: str):
+        if not ok:
+            fail(f"constants inside the domain ({what})")
 
     def build(node, depth=0):
         if depth > 200:
-            raise InputError(field, text, "an expression nested at most 200 levels deep")
+            fail("an expression nested at most 200 levels deep")
         if isinstance(node, ast.Expression):
             return build(node.body, depth + 1)
         if (
@@ -85,47 +293,240 @@ def parse_expression(
             and isinstance(node.value, (int, float))
             and not isinstance(node.value, bool)
         ):
-            value = float(node.value)
+            value = float(node.value) if abs(node.value) < 2**1024 else math.inf
             if not math.isfinite(value):
-                raise InputError(field, text, "finite numbers")
-            return ca.SX(value)
+                fail("finite numbers")
+            written = seg(node).replace("_", "")
+            try:
+                q = Fraction(written)  # the decimal as written, exactly
+            except (ValueError, ZeroDivisionError):
+                q = Fraction(node.value)
+            return _Const.rational(q, written)
         if isinstance(node, ast.Name):
             if node.id in names:
-                return ca.SX(names[node.id])
-            if node.id in CONSTANTS:
-                return ca.SX(CONSTANTS[node.id])
-            raise InputError(field, text, f"names among: {valid} (unknown name {node.id!r})")
+                v = names[node.id]
+                if isinstance(v, (int, float)) and not isinstance(v, bool):
+                    if not math.isfinite(v):
+                        fail(f"finite values of names ({node.id} = {v})")
+                    return _Const.rational(Fraction(v), node.id)
+                return ca.SX(v)
+            if node.id == "pi":
+                return _Const(None, lambda: iv.pi, "pi")
+            if node.id == "e":
+                return _Const(None, lambda: iv.e, "e")
+            fail(f"names among: {valid} (unknown name {node.id!r})")
         if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
             inner = build(node.operand, depth + 1)
-            return -inner if isinstance(node.op, ast.USub) else inner
+            if isinstance(node.op, ast.UAdd):
+                return inner
+            if isinstance(inner, _Const):
+                ev = inner.ev
+                return _Const(-inner.frac if inner.frac is not None else None,
+                              lambda: -ev(), f"-({inner.text})")
+            return -inner
         if isinstance(node, ast.BinOp):
-            a, b = build(node.left, depth + 1), build(node.right, depth + 1)
-            op = node.op
-            if isinstance(op, ast.Add):
-                return a + b
-            if isinstance(op, ast.Sub):
-                return a - b
-            if isinstance(op, ast.Mult):
-                return a * b
-            if isinstance(op, ast.Div):
-                return a / b
-            if isinstance(op, ast.Pow):
-                return a**b
-            raise InputError(field, text, f"only + - * / ** ^ (not {type(op).__name__})")
+            return binop(node, build(node.left, depth + 1), build(node.right, depth + 1))
+        if isinstance(node, ast.Compare):
+            if len(node.ops) != 1 or type(node.ops[0]) not in _COMPARE:
+                fail("single comparisons < <= > >= == !=")
+            a, b = build(node.left, depth + 1), build(node.comparators[0], depth + 1)
+            if isinstance(a, _Const) and isinstance(b, _Const):
+                d = _sign_of(sub(a, b), field, text)
+                truth = {ast.Lt: d < 0, ast.LtE: d <= 0, ast.Gt: d > 0, ast.GtE: d >= 0,
+                         ast.Eq: d == 0, ast.NotEq: d != 0}[type(node.ops[0])]
+                return _Const.rational(Fraction(int(truth)), seg(node))
+            return _COMPARE[type(node.ops[0])](sx(a), sx(b))
         if isinstance(node, ast.Call):
             if not isinstance(node.func, ast.Name) or node.func.id not in FUNCTIONS:
                 name = getattr(node.func, "id", "?")
-                raise InputError(
-                    field, text, f"functions among: {', '.join(sorted(FUNCTIONS))} (not {name!r})"
-                )
+                fail(f"functions among: {', '.join(sorted(FUNCTIONS))} (not {name!r})")
             if node.keywords:
-                raise InputError(field, text, "functions without keyword arguments")
-            arity = _ARITY.get(node.func.id, 1)
+                fail("functions without keyword arguments")
+            name = node.func.id
+            arity = _ARITY.get(name, 1)
             if len(node.args) != arity:
-                raise InputError(field, text, f"{node.func.id}() with {arity} argument(s)")
-            return FUNCTIONS[node.func.id](*[build(a, depth + 1) for a in node.args])
-        raise InputError(
-            field, text, f"arithmetic on names and numbers (not {type(node).__name__})"
-        )
+                fail(f"{name}() with {arity} argument(s)")
+            args = [build(a, depth + 1) for a in node.args]
+            return call(name, args, seg(node))
+        fail(f"arithmetic on names and numbers (not {type(node).__name__})")
 
-    return build(tree)
+    def sub(a, b):
+        if a.frac is not None and b.frac is not None:
+            return _Const.rational(a.frac - b.frac, f"({a.text})-({b.text})")
+        ea, eb = a.ev, b.ev
+        return _Const(None, lambda: ea() - eb(), f"({a.text})-({b.text})")
+
+    def binop(node, a, b):
+        op = node.op
+        if not isinstance(op, (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow)):
+            fail(f"only + - * / ** ^ (not {type(op).__name__})")
+        where = seg(node)
+        if isinstance(a, _Const) and isinstance(b, _Const):
+            return const_binop(op, a, b, where)
+        if isinstance(op, ast.Div):
+            if isinstance(b, _Const):
+                check_const(_sign_of(b, field, text) != 0, f"division by zero in {where}")
+            else:
+                need(ca.fabs(b), True, f"divisor of {where} nonzero")
+        if isinstance(op, ast.Pow):
+            pow_domain(a, b, where)
+        A, B = sx(a), sx(b)
+        if isinstance(op, ast.Add):
+            return A + B
+        if isinstance(op, ast.Sub):
+            return A - B
+        if isinstance(op, ast.Mult):
+            return A * B
+        if isinstance(op, ast.Div):
+            return A / B
+        return A**B
+
+    def pow_domain(a, b, where):
+        if isinstance(b, _Const):
+            if b.frac is not None and b.frac.denominator == 1:
+                if b.frac < 0:
+                    if isinstance(a, _Const):
+                        check_const(_sign_of(a, field, text) != 0,
+                                    f"0 to a negative power: {where}")
+                    else:
+                        need(ca.fabs(a), True, f"base of {where} nonzero")
+                return
+            positive = _sign_of(b, field, text) > 0
+            if isinstance(a, _Const):
+                s = _sign_of(a, field, text)
+                check_const(s > 0 or (s == 0 and positive), f"base of {where}")
+            else:
+                need(a, not positive, f"base of {where} {'>=' if positive else '>'} 0")
+            return
+        if isinstance(a, _Const):
+            check_const(_sign_of(a, field, text) > 0, f"base of {where} > 0")
+        else:
+            need(a, True, f"base of {where} > 0")
+
+    def const_binop(op, a, b, where):
+        fa, fb = a.frac, b.frac
+        ea, eb = a.ev, b.ev
+        if isinstance(op, ast.Add):
+            if fa is not None and fb is not None:
+                return _Const.rational(fa + fb, where)
+            return _Const(None, lambda: ea() + eb(), where)
+        if isinstance(op, ast.Sub):
+            return sub(a, b)
+        if isinstance(op, ast.Mult):
+            if fa is not None and fb is not None:
+                return _Const.rational(fa * fb, where)
+            return _Const(None, lambda: ea() * eb(), where)
+        if isinstance(op, ast.Div):
+            check_const(_sign_of(b, field, text) != 0, f"division by zero in {where}")
+            if fa is not None and fb is not None:
+                return _Const.rational(fa / fb, where)
+            return _Const(None, lambda: ea() / eb(), where)
+        # power
+        if fb is not None and fb.denominator == 1:
+            n = int(fb)
+            if fa is not None:
+                q = _rational_power(fa, n)
+                if q is not None:
+                    return _Const.rational(q, where)
+            check_const(n >= 0 or _sign_of(a, field, text) != 0, f"0 to a negative power: {where}")
+            if abs(n) <= _MAX_POW:
+                return _Const(None, lambda: ea() ** n, where)
+        s = _sign_of(a, field, text)
+        check_const(s > 0 or (s == 0 and _sign_of(b, field, text) > 0), f"base of {where}")
+        if s == 0:
+            return _Const.rational(Fraction(0), where)
+        return _Const(None, lambda: iv.exp(eb() * iv.log(ea())), where)
+
+    def call(name, args, where):
+        consts = all(isinstance(a, _Const) for a in args)
+        if consts:
+            return const_call(name, args, where)
+        a = args[0]
+        A = sx(a)
+        if name == "sqrt":
+            need(A, False, f"argument of {where} >= 0")
+        elif name == "log":
+            need(A, True, f"argument of {where} > 0")
+        elif name in ("asin", "acos"):
+            need(1 - A, False, f"argument of {where} <= 1")
+            need(A + 1, False, f"argument of {where} >= -1")
+        elif name == "tan":
+            need(ca.fabs(ca.cos(A)), True, f"{where} away from its poles")
+        elif name == "atan2":
+            need(ca.fabs(A) + ca.fabs(sx(args[1])), True, f"{where} not at (0, 0)")
+        return FUNCTIONS[name](*[sx(v) for v in args])
+
+    def const_call(name, args, where):
+        evs = [a.ev for a in args]
+        e0 = evs[0]
+        s0 = None if name in ("sin", "cos", "atan", "arctan", "tanh", "exp", "sinh", "cosh",
+                              "abs", "min", "max", "tan", "atan2", "if_else") else \
+            _sign_of(args[0], field, text)
+        if name == "sqrt":
+            check_const(s0 >= 0, where)
+            f0 = args[0].frac
+            if f0 is not None:
+                rn, rd = math.isqrt(f0.numerator), math.isqrt(f0.denominator)
+                if rn * rn == f0.numerator and rd * rd == f0.denominator:
+                    return _Const.rational(Fraction(rn, rd), where)
+            return _Const(None, lambda: iv.sqrt(e0()), where)
+        if name == "log":
+            check_const(s0 > 0, where)
+            if args[0].frac == 1:
+                return _Const.rational(Fraction(0), where)
+            return _Const(None, lambda: iv.log(e0()), where)
+        if name in ("asin", "acos"):
+            check_const(_sign_of(sub(_one(), args[0]), field, text) >= 0
+                        and _sign_of(_plus_one(args[0]), field, text) >= 0, where)
+            from .exact import iv_asin
+
+            if name == "asin":
+                return _Const(None, lambda: iv_asin(e0()), where)
+            return _Const(None, lambda: iv.pi / 2 - iv_asin(e0()), where)
+        if name == "sign":
+            return _Const.rational(Fraction(s0), where)
+        if name == "abs":
+            if args[0].frac is not None:
+                return _Const.rational(abs(args[0].frac), where)
+            s = _sign_of(args[0], field, text)
+            return _Const(None, (lambda: e0()) if s >= 0 else (lambda: -e0()), where)
+        if name in ("min", "max"):
+            d = _sign_of(sub(args[0], args[1]), field, text)
+            first = (d <= 0) if name == "min" else (d >= 0)
+            return args[0] if first else args[1]
+        if name == "if_else":
+            return args[1] if _sign_of(args[0], field, text) != 0 else args[2]
+        if name == "tan":
+            from .exact import iv_tan
+
+            c = iv_tan(e0())
+            if c is None:
+                fail(f"constants inside the domain ({where} at a pole, or undecided)")
+            return _Const(None, lambda: iv_tan(e0()), where)
+        if name == "atan2":
+            from .exact import iv_atan2
+
+            if iv_atan2(e0(), evs[1]()) is None:
+                fail(f"constants inside the domain ({where} undecided or at (0, 0))")
+            e1 = evs[1]
+            return _Const(None, lambda: iv_atan2(e0(), e1()), where)
+        if args[0].frac == 0 and name in ("sin", "atan", "arctan", "tanh", "sinh"):
+            return _Const.rational(Fraction(0), where)
+        from . import exact
+
+        fn = exact.IV_FUNCTIONS[name]
+        return _Const(None, lambda: fn(e0()), where)
+
+    result = build(tree)
+    return sx(result)
+
+
+def _one():
+    return _Const.rational(Fraction(1), "1")
+
+
+def _plus_one(c: _Const) -> _Const:
+    if c.frac is not None:
+        return _Const.rational(c.frac + 1, f"{c.text}+1")
+    ev = c.ev
+    return _Const(None, lambda: ev() + 1, f"{c.text}+1")

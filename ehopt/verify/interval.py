@@ -120,11 +120,15 @@ def _abs_iv(lo, hi):
 # ---------------------------------------------------------------------------------------------
 
 def _add(alo, ahi, blo, bhi):
-    return _down(alo + blo), _up(ahi + bhi)
+    # a float sum that is exactly 0 is the exact sum (a + b = 0 iff a = -b): keep it exact, so
+    # that structural zeros stay {0} (needed by the elimination's enclosure proof)
+    lo, hi = alo + blo, ahi + bhi
+    return np.where(lo == 0, 0.0, _down(lo)), np.where(hi == 0, 0.0, _up(hi))
 
 
 def _sub(alo, ahi, blo, bhi):
-    return _down(alo - bhi), _up(ahi - blo)
+    lo, hi = alo - bhi, ahi - blo
+    return np.where(lo == 0, 0.0, _down(lo)), np.where(hi == 0, 0.0, _up(hi))
 
 
 def _mul(alo, ahi, blo, bhi):
@@ -135,11 +139,13 @@ def _mul(alo, ahi, blo, bhi):
     lo = np.fmin(np.fmin(p1, p2), np.fmin(p3, p4))
     hi = np.fmax(np.fmax(p1, p2), np.fmax(p3, p4))
     zero_inf = np.isnan(p1 + p2 + p3 + p4)
+    # a factor that is exactly 0 makes the product exactly 0 (no rounding to widen)
+    exact0 = ((alo == 0) & (ahi == 0)) | ((blo == 0) & (bhi == 0))
     if zero_inf.any():  # the float product 0*inf is NaN: flag it (third element)
         lo = np.where(zero_inf, np.fmin(lo, 0.0), lo)
         hi = np.where(zero_inf, np.fmax(hi, 0.0), hi)
-        return _down(lo), _up(hi), zero_inf
-    return _down(lo), _up(hi)
+        return np.where(exact0, 0.0, _down(lo)), np.where(exact0, 0.0, _up(hi)), zero_inf
+    return np.where(exact0, 0.0, _down(lo)), np.where(exact0, 0.0, _up(hi))
 
 
 def _div(alo, ahi, blo, bhi):
@@ -433,6 +439,28 @@ _NAN_AWARE = {_C.OP_NOT, _C.OP_POW, _C.OP_CONSTPOW, _C.OP_HYPOT, _C.OP_COPYSIGN,
               _C.OP_IF_ELSE_ZERO}
 _OP_NAMES = {getattr(_C, n): n for n in dir(_C) if n.startswith("OP_")}
 _CONST, _INPUT, _OUTPUT, _UN, _BIN, _UN_NAN, _BIN_NAN = range(7)
+# Discontinuous operations, for the continuity flags (see IntervalFunction, track_jumps): those
+# with values in a discrete set are continuous on a box only where they are constant (a point
+# enclosure); if_else_zero where its condition is decided; atan2 off its branch cut (the closed
+# negative x-axis, origin included); copysign where the sign of b is decided.
+_J_POINT, _J_IF, _J_ATAN2, _J_COPYSIGN = 1, 2, 3, 4
+_JUMPS = {
+    **{op: _J_POINT for op in (_C.OP_SIGN, _C.OP_FLOOR, _C.OP_CEIL, _C.OP_NOT, _C.OP_LT,
+                               _C.OP_LE, _C.OP_EQ, _C.OP_NE, _C.OP_AND, _C.OP_OR)},
+    _C.OP_IF_ELSE_ZERO: _J_IF,
+    _C.OP_ATAN2: _J_ATAN2,
+    _C.OP_COPYSIGN: _J_COPYSIGN,
+}
+
+
+def _local_jump(code, rlo, rhi, alo, ahi, blo, bhi):
+    if code == _J_POINT:
+        return rlo != rhi
+    if code == _J_IF:
+        return ~(((alo > 0) | (ahi < 0)) | ((alo == 0) & (ahi == 0)))
+    if code == _J_ATAN2:  # atan2(y = a, x = b)
+        return (blo <= 0) & (alo <= 0) & (ahi >= 0)
+    return ~((blo > 0) | (bhi < 0))
 
 
 class IntervalFunction:
@@ -456,7 +484,8 @@ class IntervalFunction:
         the ``OP_*`` code).
     """
 
-    def __init__(self, f: casadi.Function):
+    def __init__(self, f: casadi.Function, track_jumps: bool = False):
+        self.track_jumps = track_jumps
         if not f.is_a("SXFunction"):
             f = f.expand()
         if f.has_free():
@@ -467,6 +496,7 @@ class IntervalFunction:
         self._nnz_out = [f.nnz_out(j) for j in range(self.n_out)]
         self._sz_w = f.sz_w()
         prog, unsupported = [], set()
+        self._jump_codes = []
         for k in range(f.n_instructions()):
             op, ins, outs = f.instruction_id(k), f.instruction_input(k), f.instruction_output(k)
             if op == _C.OP_CONST:
@@ -482,9 +512,11 @@ class IntervalFunction:
             elif op in _UNARY:
                 kind = _UN_NAN if op in _NAN_AWARE else _UN
                 prog.append((kind, *_UNARY[op], outs[0], ins[0], None))
+                self._jump_codes.append((len(prog) - 1, _JUMPS.get(op, 0)))
             elif op in _BINARY:
                 kind = _BIN_NAN if op in _NAN_AWARE else _BIN
                 prog.append((kind, *_BINARY[op], outs[0], ins[0], ins[1]))
+                self._jump_codes.append((len(prog) - 1, _JUMPS.get(op, 0)))
             else:
                 unsupported.add(_OP_NAMES.get(op, f"op code {op}"))
         if unsupported:
@@ -493,6 +525,9 @@ class IntervalFunction:
                 f"in Function {f.name()!r}"
             )
         self._prog = prog
+        codes = dict(self._jump_codes)
+        self._jump = [codes.get(k, 0) for k in range(len(prog))]
+        self.jumps: list = []
 
     def _inputs(self, arrays, name):
         if len(arrays) != self.n_in:
@@ -555,9 +590,13 @@ class IntervalFunction:
         wnan = np.zeros((self._sz_w, nb), bool)
         out_lo = [np.zeros((n, nb)) for n in self._nnz_out]
         out_hi = [np.zeros((n, nb)) for n in self._nnz_out]
+        track = self.track_jumps
+        if track:
+            wjump = np.zeros((self._sz_w, nb), bool)
+            out_jump = [np.zeros((n, nb), bool) for n in self._nnz_out]
         isnan, where = np.isnan, np.where
         with np.errstate(all="ignore"):
-            for kind, kernel, _, o, a, b in self._prog:
+            for step, (kind, kernel, _, o, a, b) in enumerate(self._prog):
                 if kind == _BIN:
                     r = kernel(wlo[a], whi[a], wlo[b], whi[b])
                     nan = wnan[a] | wnan[b]
@@ -574,13 +613,19 @@ class IntervalFunction:
                     nan = r[2]
                 elif kind == _CONST:
                     wlo[o], whi[o], wnan[o] = a, b, kernel  # kernel slot: NaN constant
+                    if track:
+                        wjump[o] = kernel
                     continue
                 elif kind == _INPUT:
                     wlo[o], whi[o], wnan[o] = in_lo[a][b], in_hi[a][b], in_nan[a][b]
+                    if track:
+                        wjump[o] = in_nan[a][b]
                     continue
                 else:
                     out_lo[a][b] = where(wnan[o], -_INF, wlo[o])
                     out_hi[a][b] = where(wnan[o], _INF, whi[o])
+                    if track:
+                        out_jump[a][b] = wjump[o]
                     continue
                 rlo, rhi = r[0], r[1]
                 # lo + hi is NaN iff a bound is NaN or the interval is [-inf, inf]; either way
@@ -588,9 +633,23 @@ class IntervalFunction:
                 bad = isnan(rlo + rhi)
                 if bad.any():
                     rlo, rhi = where(bad, -_INF, rlo), where(bad, _INF, rhi)
+                if track:
+                    # a slot may jump where an operand may, where this operation may (see
+                    # _JUMPS), or where its value may be undefined (NaN)
+                    j = wjump[a] | nan | bad
+                    if b is not None:
+                        j = j | wjump[b]
+                    code = self._jump[step]
+                    if code:
+                        j = j | _local_jump(code, rlo, rhi, wlo[a], whi[a],
+                                            wlo[b] if b is not None else None,
+                                            whi[b] if b is not None else None)
+                    wjump[o] = j
                 wlo[o] = rlo
                 whi[o] = rhi
                 wnan[o] = nan | bad
+        if track:
+            self.jumps = out_jump
         return out_lo, out_hi
 
     def point(self, x):
