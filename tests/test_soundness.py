@@ -1,0 +1,196 @@
+"""Unit and property tests of the soundness rules of the sound level (docs/verification.md,
+"Soundness rules"): exact constants, domain as written, continuity flags, proven elimination,
+exact confirmation. The claim families themselves are in tests/claims (test_verify.py)."""
+
+import math
+from fractions import Fraction
+from pathlib import Path
+
+import casadi as ca
+import mpmath
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ehopt import InputError
+from ehopt.verify.claims import load_claim
+from ehopt.verify.eliminate import canonical_polynomial
+from ehopt.verify.exact import ExactFunction
+from ehopt.verify.expr import collecting, parse_expression
+from ehopt.verify.interval import IntervalFunction
+
+HERE = Path(__file__).parent
+x, y, d = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("d")
+NAMES = {"x": x, "y": y, "d": d, "a": 0.25}
+
+
+# -- rule 4: constants ------------------------------------------------------------------------
+def test_constants_are_folded_exactly():
+    assert float(ca.evalf(parse_expression("(1e16 + 1) - 1e16", NAMES))) == 1.0
+    assert float(ca.evalf(parse_expression("0.1*3 - 0.3", NAMES))) == 0.0  # decimals
+    assert float(ca.evalf(parse_expression("2^-3 + a", NAMES))) == 0.375
+    with collecting() as col:
+        e = parse_expression("x*(1/3) + (pi - 3.14159)", NAMES)  # x/3 keeps the double 3
+    assert len(col.constants) == 2 and ca.depends_on(e, col.symbols)
+    third, pi_part = col.constants
+    assert third.exact == Fraction(1, 3)
+    assert Fraction(third.lo) < Fraction(1, 3) < Fraction(third.hi)
+    with mpmath.workprec(600):  # an oracle far more precise than the 256-bit enclosure
+        exact = mpmath.pi - mpmath.mpf("3.14159")
+        assert pi_part.lo < exact < pi_part.hi and pi_part.exact is None
+        enc = pi_part.interval()._mpi_
+        assert mpmath.mp.make_mpf(enc[0]) <= exact <= mpmath.mp.make_mpf(enc[1])
+    # without a collector (numbers only) the double nearest the value
+    assert float(ca.evalf(parse_expression("1/3", NAMES))) == 1 / 3
+
+
+_lits = st.sampled_from(["1", "2", "3", "0.1", "0.25", "1e16", "7e-3", "10"])
+
+
+@st.composite
+def _rational(draw, depth=3):
+    if depth == 0 or draw(st.booleans()):
+        return draw(_lits)
+    op = draw(st.sampled_from(["+", "-", "*", "/"]))
+    return f"({draw(_rational(depth - 1))}) {op} ({draw(_rational(depth - 1))})"
+
+
+@settings(max_examples=150, deadline=None)
+@given(_rational())
+def test_rational_constants_agree_with_fraction_arithmetic(text):
+    import ast
+
+    def ev(node):  # the exact oracle: the same tree in Fraction arithmetic
+        if isinstance(node, ast.Expression):
+            return ev(node.body)
+        if isinstance(node, ast.Constant):
+            return Fraction(ast.get_source_segment(text, node))
+        a, b = ev(node.left), ev(node.right)
+        return {ast.Add: a + b, ast.Sub: a - b, ast.Mult: a * b,
+                ast.Div: a / b if b else None}[type(node.op)]
+
+    try:
+        exact = ev(ast.parse(text, mode="eval"))
+    except TypeError:  # a division by zero below
+        exact = None
+    if exact is None:
+        with pytest.raises(InputError):
+            parse_expression(text, NAMES)
+        return
+    with collecting() as col:
+        e = parse_expression(text, NAMES)
+    if col.constants:
+        (c,) = col.constants
+        assert c.exact == exact and Fraction(c.lo) <= exact <= Fraction(c.hi)
+    else:
+        assert Fraction(float(ca.evalf(e))) == exact
+
+
+# -- rule 3: domain as written ----------------------------------------------------------------
+@pytest.mark.parametrize("text, point, ok", [
+    ("sqrt(x)*sqrt(x)", -0.5, False), ("sqrt(x)*sqrt(x)", 0.0, True),
+    ("0*log(x - 0.5)", 0.5, False), ("0*log(x - 0.5)", 0.75, True),
+    ("(x - a)/(x - a)", 0.25, False), ("(x - a)/(x - a)", 0.5, True),
+    ("0*x^0.5", -1e-300, False), ("0*x^-2", 0.0, False), ("0*x^2", -1.0, True),
+    ("0*asin(2*x)", 0.5, True), ("0*asin(2*x)", 0.5000000001, False),
+    ("0*acos(x)", -1.0, True), ("0*atan2(x, x)", 0.0, False),
+    ("if_else(x, 0, sqrt(x))", -1, False),
+])
+def test_domain_conditions_are_collected_as_written(text, point, ok):
+    with collecting() as col:
+        parse_expression(text, NAMES)
+    # recorded even where CasADi simplifies the expression away
+    assert col.domain or ok
+    vals = [float(ca.evalf(ca.substitute(col.nearest(c.expr), x, point))) for c in col.domain]
+    holds = all((v > 0) if c.strict else (v >= 0) for v, c in zip(vals, col.domain))
+    assert holds == ok
+
+
+def test_constant_domain_errors_are_input_errors():
+    for bad in ("log(0)", "1/(0.1*3 - 0.3)", "sqrt(-pi)", "0^-1", "asin(1.5)", "(-2)^0.5"):
+        with pytest.raises(InputError):
+            parse_expression(bad, NAMES)
+
+
+# -- rule 1: continuity flags -----------------------------------------------------------------
+@pytest.mark.parametrize("expr, lo, hi, jumps", [
+    (ca.sign(d - 0.5), 0.0, 1.0, True), (ca.sign(d - 0.5), 0.6, 1.0, False),
+    (d >= 0.5, 0.0, 1.0, True), (d >= 0.5, 0.0, 0.4, False),
+    (ca.if_else(d - 0.25, 0, 1), -1.0, 1.0, True), (ca.if_else(d > 2, d, -d), -1.0, 1.0, False),
+    (ca.atan2(d, -1), -1.0, 1.0, True), (ca.atan2(d, 1), -1.0, 1.0, False),
+    (ca.floor(d), 0.2, 0.8, False), (ca.floor(d), 0.5, 1.5, True),
+    (ca.fabs(d) + ca.fmax(d, 0.3), -1.0, 1.0, False), (ca.sqrt(d), -1.0, 1.0, True),
+])
+def test_interval_evaluator_flags_possible_jumps(expr, lo, hi, jumps):
+    F = IntervalFunction(ca.Function("f", [d], [expr]), track_jumps=True)
+    F([np.array([lo])], [np.array([hi])])
+    assert bool(F.jumps[0][0, 0]) == jumps
+
+
+# -- rule 2: elimination by an exact polynomial identity -----------------------------------------
+def _canon(expr, *syms):
+    poly, _ = canonical_polynomial(ca.Function("f", [ca.vertcat(*syms)], [expr]))
+    return poly
+
+
+def test_canonical_polynomial_proves_identities_exactly():
+    assert _canon((x + 1) ** 2 - x**2 - 2 * x - 1, x) == {}
+    assert _canon(ca.atan(2 * x) * y - y * ca.atan(x * 2), x, y) == {}
+    assert _canon((x * 3) / 3 - x, x) == {}  # rational arithmetic: no rounding
+    assert _canon(x * (1 - 1e-12) - x, x) != {}  # a remainder of 1e-12 is not zero
+    assert _canon(ca.fmax(0, x - 0.999) * y, x, y) != {}
+
+
+def test_step2_proof_eliminates_by_proof_not_sampling():
+    p = load_claim(HERE.parent / "proofs" / "step2-derived.toml").build()
+    assert p.eliminated["method"].startswith("proven: the condition, expanded in exact")
+    assert len(p.names) == 33
+
+
+# -- rule 5: exact confirmation -----------------------------------------------------------------
+def test_float_only_violations_are_not_confirmed():
+    p = load_claim(HERE / "claims" / "true" / "near-miss-underflow.toml").build()
+    z = np.array([1e-9])
+    cond, neigh = (float(v) for v in p.check(z))
+    assert p.violates(np.array([cond]), np.array([neigh]))[0]  # -0.0 >= 0 in floating point
+    assert not p.confirm(z).confirmed
+    q = load_claim(HERE / "claims" / "false" / "zero-on-a-face.toml").build()
+    assert q.confirm(np.array([0.0, -1.0])).confirmed  # V' = 0 exactly on the face
+
+
+_funs = st.sampled_from(["sin", "cos", "atan", "tanh", "exp", "abs", "sinh", "cosh", "sqrt",
+                         "log", "sign"])
+
+
+@st.composite
+def _expressions(draw, depth=3):
+    if depth == 0 or draw(st.booleans()):
+        return draw(st.one_of(st.sampled_from(["x", "y"]),
+                              st.floats(0.1, 9.9).map(lambda v: f"{v:.3g}")))
+    kind = draw(st.integers(0, 3))
+    if kind == 0:
+        return f"{draw(_funs)}({draw(_expressions(depth - 1))})"
+    if kind == 1:
+        return f"max({draw(_expressions(depth - 1))}, {draw(_expressions(depth - 1))})"
+    op = draw(st.sampled_from(["+", "-", "*", "/", "^"]))
+    right = draw(_expressions(depth - 1)) if op != "^" else str(draw(st.integers(-2, 3)))
+    return f"({draw(_expressions(depth - 1))}) {op} ({right})"
+
+
+@settings(max_examples=150, deadline=None)
+@given(_expressions(), st.floats(-3, 3), st.floats(-3, 3))
+def test_exact_evaluation_encloses_the_value(text, a, b):
+    """The 256-bit interval walk of the SX instructions agrees with CasADi's float value."""
+    with collecting() as col:
+        e = parse_expression(text, {"x": x, "y": y})
+    p = col.symbols
+    f = ca.Function("f", [x, y, p], [e])
+    enc = ExactFunction(f)([a], [b], [c.interval() for c in col.constants])[0][0]
+    val = float(ca.Function("g", [x, y], [col.nearest(e)])(a, b))
+    if enc is None or not math.isfinite(val) or abs(val) > 1e12:
+        return  # undecided (a sign at 0, a domain edge...): confirms nothing, which is sound
+    with mpmath.workprec(300):
+        lo, hi = (mpmath.mp.make_mpf(v) for v in enc._mpi_)
+        tol = 1e-9 * (1 + abs(val))
+        assert lo - tol <= val <= hi + tol, (text, a, b, enc, val)
