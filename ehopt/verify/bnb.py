@@ -2,16 +2,23 @@
 
 Every box of the claim's domain ends in one of three ways: *proven* (the interval enclosure of the
 condition is < 0, or <= 0 for a bound claim), *excluded* (the enclosure of the neighbourhood
-expression is <= level: the box lies inside the region the claim leaves out), or *split* in two.
-Before a box is split, three of its points (centre and two opposite corners) are evaluated in
-ordinary floating point; a point that violates the claim ends the search as a counterexample. The
+expression is <= level: the box lies inside the region the claim leaves out), or *split* in two;
+proven and excluded boxes must also satisfy every domain condition of the claim as written. The
+enclosures are of the claim's exact form (:mod:`ehopt.verify.sound`: constants as symbols with
+their enclosures). Before a box is split, three of its points (centre and two opposite corners)
+are evaluated in ordinary floating point; a point that violates the claim (or where it may be
+undefined) ends the search as a counterexample once confirmed in exact arithmetic
+(:mod:`ehopt.verify.exact`). The
 search stops certified when no box is left, and undecided when the budget (boxes, seconds) runs
 out or boxes become too small to split; the remaining boxes are returned.
 
 Splitting uses the *smear* heuristic: the dimension with the largest ``width_i * max|dC/dz_i|``
-over the box (interval enclosure of the gradient). Inputs (and, for bound claims, all variables)
-in which the condition is monotone over a box are collapsed to the worst face first, which is
-exact: the supremum over the box is attained there.
+over the box (interval enclosure of the gradient), or the widest one where the condition may
+jump. Inputs the neighbourhood does not use (and, for bound claims, all variables) in which the
+condition is proven monotone over a box are collapsed to the worst face first, which is exact
+(the supremum over the box is attained there) -- but only on boxes where the condition is proven
+continuous and defined (no ``sign``, comparison, ``if_else`` or ``atan2`` that may jump, see
+``IntervalFunction(track_jumps=True)``): a derivative says nothing across a jump.
 """
 
 from __future__ import annotations

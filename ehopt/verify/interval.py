@@ -22,6 +22,15 @@ flag. The flag is set conservatively (every ``[-inf, inf]`` intermediate is flag
 NaN from ``inf - inf``, ``0 * inf``, ``inf / inf``, ``sin(inf)``, ...). Outputs whose flag is set
 are returned as ``[-inf, inf]``.
 
+Continuity flags
+----------------
+With ``track_jumps=True`` every slot also carries "may jump on the box": set where a
+discontinuous operation's arguments allow a jump (``sign``, comparisons, logic, ``floor``/``ceil``
+with a non-point result; ``if_else_zero`` with an undecided condition; ``atan2`` meeting its
+branch cut; ``copysign`` with an undecided sign), where a value may be NaN, and propagated to
+everything computed from it. ``IntervalFunction.jumps`` holds the flags of the last call's
+outputs; the branch-and-bound collapses boxes by monotonicity only where they are clear.
+
 Rounding assumptions
 --------------------
 * ``+ - * /`` and ``sqrt`` are correctly rounded in IEEE 754 double precision (error <= 0.5 ulp,
@@ -47,6 +56,10 @@ Rounding assumptions
 * Outward rounding is done by shifting by a multiple of ``|x|*eps`` (plus a subnormal step),
   which is at least as far as ``np.nextafter`` would go and much faster (see ``_down``).
 * Constants of the Function (``OP_CONST``) are exact doubles and are used as point intervals.
+  (The sound level lifts a claim's constants to inputs before differentiating, so that CasADi
+  cannot fold them in floating point: see ``ehopt/verify/sound.py``.) A sum or difference that is
+  exactly 0 in floating point is exactly 0, as is a product with a point-zero factor: those are
+  not widened.
 
 Infinite bounds are legal. For endpoint products ``0 * inf`` is taken as ``0`` (the standard
 convention, sound for interval multiplication; the slot is still flagged, since the float product
