@@ -56,6 +56,8 @@ def _accumulate(out: dict, terms) -> dict:
 
 
 def _pmul(a: dict, b: dict) -> dict:
+    if len(a) * len(b) > 4 * _MAX_TERMS:  # refuse before the work, not after it
+        raise _TooLarge
     return _accumulate({}, ((_mono_mul(ma, mb), ca_ * cb) for ma, ca_ in a.items()
                             for mb, cb in b.items()))
 
