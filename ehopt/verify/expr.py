@@ -435,7 +435,15 @@ def parse_expression(
         check_const(s > 0 or (s == 0 and _sign_of(b, field, text) > 0), f"base of {where}")
         if s == 0:
             return _Const.rational(Fraction(0), where)
+        _not_huge(_Const(None, lambda: eb() * iv.log(ea()), where), 1e4, where)
         return _Const(None, lambda: iv.exp(eb() * iv.log(ea())), where)
+
+    def _not_huge(c, bound, where):
+        """exp of an argument beyond ~1e4 leaves the double range (and would make mpmath
+        compute a number with billions of digits): refuse it before evaluating."""
+        v = c.interval(64)
+        if not (bool(v.b < bound) and bool(v.a > -bound)):
+            fail(f"constants within the double range ({where})")
 
     def call(name, args, where):
         consts = all(isinstance(a, _Const) for a in args)
@@ -515,6 +523,8 @@ def parse_expression(
         from . import exact
 
         fn = exact.IV_FUNCTIONS[name]
+        if name in ("exp", "sinh", "cosh"):
+            _not_huge(args[0], 1e4, where)
         return _Const(None, lambda: fn(e0()), where)
 
     result = build(tree)
