@@ -333,7 +333,7 @@ class Problem:
                 vals = eliminated["counterexample_values"]
                 values = [vals[s] for s in targets]
                 condition = ca.substitute(condition, zero, ca.DM(values))
-        sound.reduce(z, None, zero, values, eliminated.get("sound_condition"))
+        sound.reduce(z, zero, values, eliminated.get("sound_condition"))
         lo = np.array(
             [claim.states[s][0] for s in keep] + [claim.inputs[s][0] for s in system.inputs]
         )

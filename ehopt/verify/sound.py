@@ -134,8 +134,9 @@ class SoundForm:
     def domain_strict(self) -> np.ndarray:
         return np.array([s for s, _ in self.domain_info] or [True], dtype=bool)
 
-    def reduce(self, z: ca.SX, keep_x: ca.SX, targets: ca.SX | None, values, condition=None):
-        """Set the eliminated states to ``values`` (0 or a counterexample's values)."""
+    def reduce(self, z: ca.SX, targets: ca.SX | None, values, condition=None):
+        """Restrict to the variables z: set the eliminated states ``targets`` to ``values`` (0, or
+        a counterexample's values); ``condition`` is the proven reduced condition, if any."""
         cond = self.full_condition if condition is None else condition
         neigh, dom = self.full_neighbourhood, list(self.full_domain)
         if targets is not None and targets.numel():
@@ -169,7 +170,3 @@ class SoundForm:
                             [self.full_condition, self.full_neighbourhood, *self.full_domain])
             self._exact = ExactFunction(f)
         return self._exact
-
-    @property
-    def domain_text(self) -> list[str]:
-        return [what for _, what in self.domain_info]
