@@ -3,7 +3,8 @@
 ``sample`` (Sobol points) and ``search`` (IPOPT multistart, after sampling) can only refute;
 ``sound`` (sampling first, then interval branch-and-bound) can also certify. A certificate is
 issued only by ``sound`` when every box is closed; a refutation always carries a counterexample
-that violates the claim in ordinary floating point, and a short simulation started from it.
+whose violation is confirmed in exact arithmetic (:mod:`ehopt.verify.exact`), and a short
+simulation started from it.
 """
 
 from __future__ import annotations
@@ -317,7 +318,12 @@ def _refuted(claim, level, problem, z, stats, start, how) -> VerificationResult:
     if confirmation.kind == "domain":
         msg = f"{how} ({confirmation.detail.removeprefix('undefined ')[1:-1]}) at {where}"
     else:
-        msg = f"{how}: condition = {cond:.6g} (claim needs {rel} 0) at {where}"
+        exact = ""
+        if confirmation.condition is not None:
+            lo, hi = confirmation.condition
+            if not lo <= cond <= hi:  # floating point disagrees: say what is exact
+                exact = f", exactly in [{lo:.6g}, {hi:.6g}]"
+        msg = f"{how}: condition = {cond:.6g}{exact} (claim needs {rel} 0) at {where}"
     return VerificationResult("refuted", level, msg, claim, problem, cex, stats)
 
 

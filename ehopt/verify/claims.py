@@ -375,10 +375,11 @@ class Problem:
         )
 
     def violates(self, cond: np.ndarray, neigh: np.ndarray) -> np.ndarray:
-        """Which points (floating-point values) violate the claim."""
+        """Which points (floating-point values) are candidate violations of the claim: V' >= 0
+        outside the neighbourhood (for a bound claim too: a float 0 may be positive exactly).
+        Only :meth:`confirm` turns a candidate into a refutation."""
         outside = neigh > self.level
-        bad = cond >= 0 if self.strict else cond > 0
-        return outside & bad
+        return outside & (cond >= 0)
 
     def confirm(self, z: np.ndarray):
         """Whether the point z violates the claim in exact arithmetic (see exact.confirm)."""

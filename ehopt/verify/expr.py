@@ -68,6 +68,7 @@ _MAX_LENGTH = 20000
 EXACT_PREC = 256
 """Bits of the mpmath intervals that hold irrational constants (and of exact confirmation)."""
 _MAX_POW = 4096  # largest integer exponent folded exactly (beyond it: an interval)
+_KEEP = {0.0, 1.0, -1.0, 2.0, -2.0, 0.5, -0.5}  # doubles whose products CasADi folds exactly
 
 _COMPARE = {ast.Lt: ca.lt, ast.LtE: ca.le, ast.Gt: ca.gt, ast.GtE: ca.ge, ast.Eq: ca.eq,
             ast.NotEq: ca.ne}
@@ -251,7 +252,12 @@ def parse_expression(
         if v.frac is not None:
             f = float(v.frac) if abs(v.frac) < 2**1024 else math.inf
             if math.isfinite(f) and Fraction(f) == v.frac:
-                return ca.SX(f)  # exactly a double
+                # exactly a double. CasADi reassociates and folds products of constants in
+                # floating point ((x*c)*c becomes fl(c*c)*x), so for the sound level every
+                # double other than 0, +-1, +-2, +-0.5 is a symbol too (a point interval)
+                if collector is None or f in _KEEP:
+                    return ca.SX(f)
+                return constant(("q", v.frac), v, f, f, f)
         enc = v.interval()
         lo, hi = _outward(enc)
         if not (math.isfinite(lo) and math.isfinite(hi)):
@@ -260,6 +266,9 @@ def parse_expression(
         if collector is None:
             return ca.SX(mid)
         key = ("q", v.frac) if v.frac is not None else ("t", v.text)
+        return constant(key, v, lo, hi, mid)
+
+    def constant(key, v, lo, hi, mid):
         c = collector._by_key.get(key)
         if c is None:
             sym = ca.SX.sym(f"const_{len(collector.constants)}")

@@ -20,11 +20,9 @@ import numpy as np
 from mpmath import iv
 
 from .exact import ExactFunction
-from .expr import Collector, Constant
+from .expr import _KEEP, Collector, Constant
 
 __all__ = ["SoundForm", "lift_constants"]
-
-_KEEP = {0.0, 1.0, -1.0, 2.0, -2.0, 0.5, -0.5}
 
 
 def _point_constant(sym: ca.SX, c: float) -> Constant:
