@@ -21,7 +21,7 @@ import mpmath
 import numpy as np
 from mpmath import iv
 
-from .expr import EXACT_PREC, ivprec
+from .constants import EXACT_PREC, ivprec
 
 __all__ = ["ExactFunction", "Confirmation", "confirm", "iv_asin", "iv_tan", "iv_atan2",
            "IV_FUNCTIONS"]

@@ -19,8 +19,8 @@ import casadi as ca
 import numpy as np
 from mpmath import iv
 
+from .constants import _KEEP, Collector, Constant
 from .exact import ExactFunction
-from .expr import _KEEP, Collector, Constant
 
 __all__ = ["SoundForm", "lift_constants"]
 
