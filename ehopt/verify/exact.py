@@ -127,7 +127,7 @@ def _guard(fn):
             return None
         try:
             return fn(*args)
-        except (ValueError, ZeroDivisionError, ArithmeticError):
+        except Exception:  # noqa: BLE001 - any failure (NoConvergence, ...) confirms nothing
             return None
 
     return g
