@@ -194,3 +194,49 @@ def test_exact_evaluation_encloses_the_value(text, a, b):
         lo, hi = (mpmath.mp.make_mpf(v) for v in enc._mpi_)
         tol = 1e-9 * (1 + abs(val))
         assert lo - tol <= val <= hi + tol, (text, a, b, enc, val)
+
+
+# -- all rules together: a certificate never has an exact counterexample -------------------------
+_atoms = st.sampled_from(["d", "x", "0.5", "0.25", "1", "3"])
+_jumpy = st.sampled_from(["sign", "abs", "atan", "sqrt", "tan", "log"])
+
+
+@st.composite
+def _pieces(draw, depth=2):
+    if depth == 0 or draw(st.booleans()):
+        return draw(_atoms)
+    kind = draw(st.integers(0, 4))
+    a, b = draw(_pieces(depth - 1)), draw(_pieces(depth - 1))
+    if kind == 0:
+        return f"{draw(_jumpy)}({a})"
+    if kind == 1:
+        return f"if_else({a} {draw(st.sampled_from(['<', '>=', '==']))} {b}, {a}, {b})"
+    if kind == 2:
+        return f"{draw(st.sampled_from(['min', 'max', 'atan2']))}({a}, {b})"
+    return f"({a}) {draw(st.sampled_from(['+', '-', '*', '/']))} ({b})"
+
+
+@settings(max_examples=30, deadline=None)
+@given(_pieces(), st.sampled_from(["decrease", "bound"]), st.floats(0.1, 3.0))
+def test_certified_random_claims_have_no_exact_counterexample(piece, kind, gain):
+    """Random claims mixing jumps, kinks, poles and domains: whenever one is certified, no point
+    of a dense grid (through the constants where the pieces jump) violates it exactly."""
+    from ehopt.verify.check import verify_claim
+    from ehopt.verify.claims import claim_from_dict
+
+    table = {"system": "expression", "lyapunov": "x^2", "condition": kind}
+    table.update({"level": 1e-4} if kind == "decrease" else {"rate": "1", "offset": "0.1"})
+    data = {"claim": table, "dynamics": {"x": f"-x + {gain:.3g}*x*({piece})"},
+            "states": {"x": [-1.0, 1.0]}, "inputs": {"d": [-1.0, 1.0]},
+            "budget": {"max_boxes": 3000}}
+    try:
+        claim = claim_from_dict(data)
+        res = verify_claim(claim, "sound", samples=256, max_seconds=1.0)
+    except InputError:
+        return  # e.g. a constant outside its domain (log(0.25 - 0.25))
+    if res.status != "certified":
+        return
+    grid = np.unique(np.concatenate([np.linspace(-1, 1, 9), [0.5, 0.25, -0.5, -0.25, 0.0, 1 / 3]]))
+    for xv in grid:
+        for dv in grid:
+            assert not res.problem.confirm(np.array([xv, dv])).confirmed, (piece, xv, dv)
