@@ -57,7 +57,7 @@ def test_true_claims_end_as_expected_within_their_budget(path):
     if res.status == "certified":
         # "within a stated time": the claim's budget; exceeding it ends the check undecided
         assert res.stats["remaining_boxes"] == 0
-    else:  # a near miss: floating point alone would have refuted this true claim
+    elif path.stem.startswith("near-miss"):  # floating point alone would refute this true claim
         from ehopt.verify.search import sample
 
         assert sample(res.problem, 2**12).counterexample is not None

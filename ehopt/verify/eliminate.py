@@ -197,16 +197,18 @@ def _structural(sound, cond, xt_idx: set[int]):
     exact = {(2, k): c.exact for k, c in enumerate(sound.constants) if c.exact is not None}
     poly, atoms = canonical_polynomial(f, exact)
     if poly is None:
-        return "unknown"
+        return "too large to expand exactly"
     targets = {(0, i) for i in xt_idx}
     target_atoms = set()
     for aid, (key, dep) in atoms.items():
         if key[0] == "in" and key[1] in targets:
             target_atoms.add(aid)
         elif dep & targets:
-            return "unknown"  # a target inside a non-polynomial subexpression (sign(W~), ...)
+            # a target inside a non-polynomial subexpression (sign(W~), ...)
+            return "they occur inside a non-polynomial subexpression"
     degree = max((sum(e for aid, e in m if aid in target_atoms) for m in poly), default=0)
-    return "independent" if degree == 0 else "affine" if degree == 1 else "unknown"
+    return "independent" if degree == 0 else "affine" if degree == 1 else \
+        f"V' is of degree {degree} in them"
 
 
 def eliminate(system, sound, condition: ca.SX, neighbourhood: ca.SX, targets: list[str],
@@ -265,7 +267,9 @@ def eliminate(system, sound, condition: ca.SX, neighbourhood: ca.SX, targets: li
                 reason=("V' is not proven independent of the eliminated states "
                         f"({'affine, coefficient not proven zero' if how == 'affine' else how})"
                         " and no exact counterexample was found"))
-    return condition, info
+    # the checker stops at "undecided" before any evaluation; the placeholder only keeps the
+    # problem's Functions free of the eliminated symbols
+    return ca.substitute(condition, xt, zero), info
 
 
 def _search_counterexample(system, sound, condition, neighbourhood, xt, idx, rest_sym,
