@@ -240,3 +240,42 @@ def test_certified_random_claims_have_no_exact_counterexample(piece, kind, gain)
     for xv in grid:
         for dv in grid:
             assert not res.problem.confirm(np.array([xv, dv])).confirmed, (piece, xv, dv)
+
+
+_welim = st.sampled_from(["w", "x", "0.5", "3", "w*x"])
+
+
+@st.composite
+def _elim_pieces(draw, depth=2):
+    if depth == 0 or draw(st.booleans()):
+        return draw(_welim)
+    kind = draw(st.integers(0, 2))
+    a, b = draw(_elim_pieces(depth - 1)), draw(_elim_pieces(depth - 1))
+    if kind == 0:
+        return f"{draw(st.sampled_from(['sign', 'abs', 'atan', 'max(0, x - 0.9)*']))}({a})"
+    return f"({a}) {draw(st.sampled_from(['+', '-', '*']))} ({b})"
+
+
+@settings(max_examples=25, deadline=None)
+@given(_elim_pieces(), _elim_pieces(), st.sampled_from(["x", "-x", "x^2"]))
+def test_eliminations_never_certify_a_claim_some_w_violates(px, pw, law):
+    """Random claims whose weight w may or may not cancel: a certificate (w eliminated) must hold
+    for every w, so no exact counterexample exists at any x of a grid and w up to 1e6."""
+    from ehopt.verify.check import verify_claim
+    from ehopt.verify.claims import claim_from_dict
+    from ehopt.verify.exact import confirm
+
+    data = {"claim": {"system": "expression", "lyapunov": "0.5*x^2 + 0.5*w^2", "level": 1e-4,
+                      "neighbourhood": "x^2", "eliminate": ["w"]},
+            "dynamics": {"x": f"-x + x*({px})", "w": f"-({law})*({pw})"},
+            "states": {"x": [-1.0, 1.0], "w": [-1.0, 1.0]}, "budget": {"max_boxes": 3000}}
+    try:
+        res = verify_claim(claim_from_dict(data), "sound", samples=256, max_seconds=1.0)
+    except InputError:
+        return
+    if res.status != "certified":
+        return
+    for xv in np.linspace(-1, 1, 9):
+        for wv in (-1e6, -3.0, -1.0, -0.5, 0.5, 1.0, 3.0, 1e6):
+            assert not confirm(res.problem.sound, np.array([xv, wv]), np.zeros(0), strict=True,
+                               level=1e-4).confirmed, (px, pw, law, xv, wv)
