@@ -279,3 +279,15 @@ def test_eliminations_never_certify_a_claim_some_w_violates(px, pw, law):
         for wv in (-1e6, -3.0, -1.0, -0.5, 0.5, 1.0, 3.0, 1e6):
             assert not confirm(res.problem.sound, np.array([xv, wv]), np.zeros(0), strict=True,
                                level=1e-4).confirmed, (px, pw, law, xv, wv)
+
+
+@pytest.mark.slow
+@settings(max_examples=400, deadline=None)
+@given(_pieces(depth=3), st.sampled_from(["decrease", "bound"]), st.floats(0.1, 3.0),
+       _elim_pieces(), _elim_pieces(), st.sampled_from(["x", "-x", "x^2"]))
+def test_soundness_campaign(piece, kind, gain, px, pw, law):
+    """The two random-claim properties above with deeper expressions and 400 examples
+    (``python -m pytest -m slow tests/test_soundness.py``, a few minutes)."""
+    test_certified_random_claims_have_no_exact_counterexample.hypothesis.inner_test(
+        piece, kind, gain)
+    test_eliminations_never_certify_a_claim_some_w_violates.hypothesis.inner_test(px, pw, law)
