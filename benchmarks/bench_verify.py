@@ -4,6 +4,11 @@ Measures (best of a few runs, on this machine):
 
 * every claim of ``proofs/`` at the sound level: status, boxes processed, wall time and the
   branch-and-bound throughput in boxes per second;
+* regions of attraction (issue 7 §5): ``--maximize-region`` on the reversed Van der Pol
+  oscillator ``x1' = -x2, x2' = x1 + (x1^2 - 1) x2`` with ``V = 1.5 x1^2 - x1 x2 + x2^2``: the
+  certified and the refuted level, the time, and the true maximal level computed independently
+  (SLSQP minimising V on ``{V' = 0}``, many starts); and the time to check one level, the task
+  the dReal-based tools (LyZNet and its predecessors) time at about 0.1-0.3 s;
 * how the box count and time grow with the state dimension, on stable linear systems
   ``x' = A x`` (``A = -I + S``, S skew with entries 0.5) with V = x' P x from an LMI (cvxpy with
   Clarabel), on ``[-1, 1]^n`` outside ``{V <= 1e-2}``.
@@ -92,6 +97,53 @@ def bench_dimensions(dims: list[int], repeats: int) -> list[dict]:
     return rows
 
 
+VDP = {"claim": {"system": "expression", "lyapunov": "1.5*x1^2 - x1*x2 + x2^2", "level": 1e-2},
+       "states": {"x1": [-3.0, 3.0], "x2": [-3.0, 3.0]},
+       "dynamics": {"x1": "-x2", "x2": "x1 + (x1^2 - 1)*x2"}}
+
+
+def vdp_true_level(starts: int = 48) -> float:
+    """min V over {V' = 0, |x|^2 >= 0.01}: where {V <= C} first touches V' >= 0."""
+    from scipy.optimize import minimize
+
+    def V(x):
+        return 1.5 * x[0] ** 2 - x[0] * x[1] + x[1] ** 2
+
+    def Vd(x):
+        x1, x2 = x
+        return (3 * x1 - x2) * (-x2) + (2 * x2 - x1) * (x1 + (x1**2 - 1) * x2)
+
+    best = np.inf
+    for a in np.linspace(0, 2 * np.pi, starts, endpoint=False):
+        r = minimize(V, [1.5 * np.cos(a), 1.5 * np.sin(a)], method="SLSQP",
+                     constraints=[{"type": "eq", "fun": Vd},
+                                  {"type": "ineq", "fun": lambda x: x @ x - 1e-2}],
+                     options={"ftol": 1e-15, "maxiter": 500})
+        if r.success and abs(Vd(r.x)) < 1e-10:
+            best = min(best, float(r.fun))
+    return best
+
+
+def bench_region(repeats: int) -> dict:
+    from ehopt.verify.region import maximize_region
+
+    claim = claim_from_dict(VDP, name="vdp")
+    times, res = [], None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        res = maximize_region(claim, rtol=0.01)
+        times.append(time.perf_counter() - start)
+    true = vdp_true_level()
+    one = claim_from_dict({**VDP, "claim": {**VDP["claim"], "region": 2.2}}, name="vdp-2.2")
+    wall_one, one_res = _best(lambda: verify_claim(one, "sound"), repeats)
+    return {"certified": res.certified, "refuted": res.refuted, "true_level": true,
+            "bracket_rel": (res.refuted - res.certified) / true
+            if res.certified and res.refuted else None,
+            "wall_s": min(times), "first_wall_s": times[0], "checks": len(res.probes),
+            "one_level": {"C": 2.2, "status": one_res.status, "wall_s": wall_one,
+                          "boxes": one_res.stats.get("boxes_processed")}}
+
+
 def markdown(data: dict) -> str:
     lines = [f"Sound verification on this machine ({data['machine']['cpu_count']} CPUs, "
              f"{data['mode']} run, {data['date'][:10]}):", "",
@@ -102,6 +154,14 @@ def markdown(data: dict) -> str:
         lines.append(f"| {r['claim']} | {r['status']} ({r['expect']}) | {r['variables']} | "
                      f"{r['wall_s']:.3g} | {r['boxes'] if r['boxes'] is not None else '-'} | "
                      f"{rate} |")
+    r = data["region"]
+    lines += ["", "Region of attraction, reversed Van der Pol, V = 1.5 x1^2 - x1 x2 + x2^2 "
+              "(`--maximize-region`, tolerance 1 %):", "",
+              "| certified C | refuted C | true C* (SLSQP) | bracket / C* | wall [s] (first run) "
+              "| one level (C = 2.2) [s] |", "|---:|---:|---:|---:|---:|---:|",
+              f"| {r['certified']:.6g} | {r['refuted']:.6g} | {r['true_level']:.6g} | "
+              f"{100 * r['bracket_rel']:.2g} % | {r['wall_s']:.3g} ({r['first_wall_s']:.3g}) | "
+              f"{r['one_level']['wall_s']:.3g} ({r['one_level']['status']}) |"]
     lines += ["", "Dimension scaling (stable linear systems, LMI Lyapunov matrix, "
               "[-1, 1]^n outside V <= 1e-2):", "",
               "| n | status | wall [s] | boxes | boxes/s |", "|---:|---|---:|---:|---:|"]
@@ -122,7 +182,8 @@ def main(argv=None) -> int:
             "mode": "short" if args.short else "full",
             "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(),
                         "python": platform.python_version()},
-            "proofs": bench_proofs(repeats), "dimensions": bench_dimensions(dims, repeats)}
+            "proofs": bench_proofs(repeats), "region": bench_region(repeats),
+            "dimensions": bench_dimensions(dims, repeats)}
     md = markdown(data)
     atomic_write_text(args.out / "verify_benchmark.json", json.dumps(data, indent=2) + "\n")
     atomic_write_text(args.out / "verify_benchmark.md", md)

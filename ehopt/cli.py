@@ -250,55 +250,24 @@ def _verify_args(sub) -> None:
         action="store_true",
         help="do not write certificates (written beside each claim at level sound)",
     )
+    p.add_argument("--maximize-region", action="store_true",
+                   help="largest C with the claim certified on {V <= C} (one claim file)")
+    p.add_argument("--region-tol", type=float, default=0.01, metavar="R",
+                   help="relative width of the region bracket to stop at (default 0.01)")
     p.set_defaults(func=_cmd_verify)
 
 
 def _outcome_code(results) -> int:
-    """0 if every claim ended as expected (certified unless it says otherwise), else 1 / 3."""
-    codes = []
-    for r in results:
-        expect = r.claim.expect or "certified"
-        if r.status == expect:
-            codes.append(0)
-        elif r.status == "undecided":
-            codes.append(3)
-        else:
-            codes.append(1)
-    return max(codes) if 1 not in codes else 1
+    """The worst of the claims' codes (see :mod:`ehopt.verify.command`)."""
+    from .verify.command import claim_code, worst
+
+    return worst(claim_code(r.status, r.claim.expect) for r in results)
 
 
 def _cmd_verify(args) -> int:
-    from .progress import Progress
-    from .verify.check import LEVELS, verify_claim
+    from .verify.command import run_verify
 
-    if args.level not in LEVELS:
-        raise InputError("--level", args.level, f"one of {', '.join(LEVELS)}")
-    if args.max_seconds is not None and not args.max_seconds > 0:
-        raise InputError("--max-seconds", args.max_seconds, "a number > 0 s")
-    from .verify.claims import load_claim
-
-    files = _claim_files(args.claims)
-    claims = [load_claim(f) for f in files]  # all parse errors before any work
-    results = []
-    for claim in claims:
-        bar = Progress(claim.budget["max_boxes"], f"verify {claim.name}", enabled=True)
-        res = verify_claim(
-            claim,
-            args.level,
-            max_seconds=args.max_seconds,
-            progress=lambda done, _, bar=bar: bar.update(done),
-        )
-        bar.close()
-        if args.level == "sound" and not args.no_write:
-            res.write_certificate()
-        results.append(res)
-        if args.json:
-            print(json.dumps(res.summary()))
-        else:
-            print(f"{claim.name}: {res.status} ({res.level}) - {res.message}")
-    if len(results) == 1:
-        return results[0].exit_code
-    return _outcome_code(results)
+    return run_verify(args, _claim_files)
 
 
 def _report_args(sub) -> None:
@@ -318,10 +287,18 @@ def _cmd_report(args) -> int:
     from .verify.bounds import e1_bound
     from .verify.check import verify_claim
     from .verify.claims import load_claim
+    from .verify.command import writable
 
     if args.duration is not None:
         _positive("--duration", args.duration)
     claims = [load_claim(f) for f in _claim_files(args.proofs)]
+    seen = {}
+    for claim in claims:  # output paths are checked before any work, and never shared
+        if claim.name in seen:
+            raise InputError(f"{claim.path}: claim.name", claim.name,
+                             f"a name no other claim has ({seen[claim.name]} has it)")
+        seen[claim.name] = claim.path
+        writable(args.out / "certificates" / f"{claim.name}.cert.json")
     results = []
     for claim in claims:
         res = verify_claim(claim, "sound")

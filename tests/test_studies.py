@@ -63,3 +63,5 @@ def test_verification_benchmark_short(tmp_path):
     assert {r["claim"] for r in data["proofs"]} >= {"step1-paper-eq25", "combined-paper"}
     assert all(r["status"] == (r["expect"] or "certified") for r in data["proofs"])
     assert [r["status"] for r in data["dimensions"]] == ["certified"] * len(data["dimensions"])
+    region = data["region"]
+    assert region["certified"] <= region["true_level"] <= region["refuted"]

@@ -143,10 +143,16 @@ def test_certificate_is_json_with_schema_and_hash(tmp_path):
 
 
 def test_project_claims_end_as_expected():
+    """... and their committed certificates are what the code issues now (issue 7 §4: they
+    depend only on the claim, the code and the result; `ehopt verify proofs/` refreshes them)."""
     for path in sorted(PROOFS.glob("*.toml")):
         claim = load_claim(path)
         res = verify_claim(claim, "sound", max_seconds=60)
         assert res.status == (claim.expect or "certified"), (path.name, res.message)
+        committed = json.loads(certificate_path(path).read_text())
+        fresh = json.loads(json.dumps(res.certificate()))
+        committed.pop("versions"), fresh.pop("versions")  # library upgrades are not the code's
+        assert fresh == committed, f"{path.name}: run `ehopt verify proofs/` and commit"
 
 
 def test_claim_a_certifies_quickly():
@@ -171,7 +177,7 @@ def test_reduction_check_rejects_a_wrong_controller_model(monkeypatch):
 
 
 @pytest.mark.parametrize("table,needle", [
-    ({"claim": {"system": "linear", "lyapunov": "x^2"}}, "matrix"),
+    ({"claim": {"system": "linear", "lyapunov": "x^2"}, "states": {"x": [-1, 1]}}, "matrix"),
     ({"claim": {"system": "nope", "lyapunov": "x"}}, "claim.system"),
     ({"claim": {"system": "step1", "lyapunov": "s1^2", "condition": "maybe"}}, "condition"),
     ({"claim": {"system": "step1"}}, "claim.lyapunov"),

@@ -2,7 +2,8 @@
 
 Every box of the claim's domain ends in one of three ways: *proven* (the interval enclosure of the
 condition is < 0, or <= 0 for a bound claim), *excluded* (the enclosure of the neighbourhood
-expression is <= level: the box lies inside the region the claim leaves out), or *split* in two;
+expression is <= level: the box lies inside the region the claim leaves out; or, for a claim with
+``region = C``, the enclosure of V is > C: the box lies outside the domain), or *split* in two;
 proven and excluded boxes must also satisfy every domain condition of the claim as written. The
 enclosures are of the claim's exact form (:mod:`ehopt.verify.sound`: constants as symbols with
 their enclosures). Before a box is split, three of its points (centre and two opposite corners)
@@ -138,12 +139,16 @@ def branch_and_bound(
     width0 = hi0 - lo0
     scale = np.where(width0 > 0, width0, 1.0)
     collapsible = np.zeros(n, dtype=bool)
-    # inputs the neighbourhood does not depend on (a bound claim has none: all variables)
+    # inputs the neighbourhood does not depend on (a bound claim has none: all variables, unless
+    # it has a region: a face of the box may lie outside {V <= C} while its inside does not)
     for i in range(n):
         zi = problem.z[i]
-        collapsible[i] = (not problem.strict) or (
+        collapsible[i] = (not problem.strict and problem.region is None) or (
             i >= problem.n_states and not ca.depends_on(problem.neighbourhood, zi)
             and not ca.depends_on(sound.neighbourhood, zi))
+    # region {V <= C}: a box whose V enclosure (exact form) lies above C is outside the domain
+    R = (IntervalFunction(problem.region_sound_function()) if problem.region is not None
+         else None)
     confirm_budget = [_CONFIRMATIONS]
     queue_lo, queue_hi, queue_depth = [lo0[:, None]], [hi0[:, None]], [np.zeros(1, dtype=int)]
     stuck_lo, stuck_hi = [], []
@@ -183,6 +188,11 @@ def branch_and_bound(
         continuous = ~F.jumps[0][0] & np.isfinite(c_lo) & np.isfinite(c_hi) & domain_ok
         excluded = domain_ok & ((n_hi <= level) if problem.strict else np.zeros(B, dtype=bool))
         proven = domain_ok & ~excluded & ((c_hi < 0) if problem.strict else (c_hi <= 0))
+        if R is not None:
+            (v_lo,), _ = R([lo, p_lo], [hi, p_hi])
+            outside = v_lo[0] > problem.region
+            excluded |= outside
+            proven &= ~outside
         open_ = ~(excluded | proven)
         out.excluded += int(excluded.sum())
         out.proven += int(proven.sum())
@@ -270,7 +280,7 @@ def _counterexample(problem, point_fn, lo, hi, batch, budget):
     if dom_fn is not None:
         dom = np.asarray(dom_fn(pts)[0])
         undefined |= np.any(np.where(dom_strict, ~(dom > 0), ~(dom >= 0)), axis=0)
-    bad = problem.violates(cond, neigh) | undefined
+    bad = problem.violates(cond, neigh, pts) | undefined
     if not bad.any() or budget[0] <= 0:
         return None
     score = np.where(undefined, np.inf, np.where(bad, cond, -np.inf))

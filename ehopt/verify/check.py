@@ -9,7 +9,6 @@ simulation started from it.
 
 from __future__ import annotations
 
-import datetime as _dt
 import json
 import math
 import platform
@@ -36,6 +35,8 @@ __all__ = [
 LEVELS = ("sample", "search", "sound")
 SCHEMA = "ehopt.certificate/1"
 EXIT_CODES = {"certified": 0, "refuted": 1, "undecided": 3}
+TIMING_KEYS = frozenset({"sampling_s", "search_s", "bnb_s", "boxes_per_s", "wall_s"})
+"""Statistics that are timings: in the result and ``--json``, never in a certificate."""
 
 
 def certificate_path(claim_path: Path) -> Path:
@@ -95,7 +96,9 @@ class VerificationResult:
             "schema": SCHEMA,
             "claim": {
                 "name": self.claim.name,
-                "file": str(self.claim.path) if self.claim.path else None,
+                # the name only: the certificate lies beside the claim, and the path a run
+                # was started with (relative, absolute) must not change the file
+                "file": self.claim.path.name if self.claim.path else None,
                 "hash": self.claim.hash,
                 "description": self.claim.description,
                 "expect": self.claim.expect,
@@ -127,8 +130,10 @@ class VerificationResult:
                 else None
             ),
             "counterexample": _jsonable(self.counterexample),
-            "stats": _jsonable(self.stats),
+            # counts only: timings differ from run to run and would change a committed file
+            "stats": _jsonable({k: v for k, v in self.stats.items() if k not in TIMING_KEYS}),
             "remaining_boxes": self.remaining[:200],
+            "region": p.region if p else None,
             "versions": {
                 "ehopt": __version__,
                 "casadi": ca.__version__,
@@ -136,7 +141,6 @@ class VerificationResult:
                 "scipy": scipy.__version__,
                 "python": platform.python_version(),
             },
-            "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         }
 
     def write_certificate(self, path: Path | None = None) -> Path:
@@ -145,7 +149,13 @@ class VerificationResult:
             if self.claim.path is None:
                 raise ValueError("claim has no file; give a path")
             path = certificate_path(self.claim.path)
-        atomic_write_text(path, json.dumps(self.certificate(), indent=2) + "\n")
+        text = json.dumps(self.certificate(), indent=2) + "\n"
+        try:  # an unchanged certificate is left alone (same bytes, same file)
+            if path.read_text(encoding="utf-8") == text:
+                return path
+        except (OSError, UnicodeDecodeError):
+            pass
+        atomic_write_text(path, text)
         return path
 
     def summary(self) -> dict:
@@ -155,6 +165,7 @@ class VerificationResult:
             "level": self.level,
             "message": self.message,
             "hash": self.claim.hash,
+            "region": self.problem.region if self.problem else None,
             **_jsonable(self.stats),
         }
 
@@ -184,6 +195,7 @@ def verify_claim(
     max_seconds: float | None = None,
     samples: int = 2**14,
     progress=None,
+    problem: Problem | None = None,
 ) -> VerificationResult:
     """Check a claim.
 
@@ -199,13 +211,16 @@ def verify_claim(
         Sobol points evaluated before the search or the branch-and-bound.
     progress : callable, optional
         ``progress(processed_boxes, None)`` during the branch-and-bound.
+    problem : Problem, optional
+        The claim already built (e.g. with another region, see
+        :meth:`~ehopt.verify.claims.Problem.with_region`); built from ``claim`` by default.
     """
     if level not in LEVELS:
         raise InputError("--level", level, f"one of {', '.join(LEVELS)}")
     if not isinstance(claim, Claim):
         claim = load_claim(claim)
     start = time.perf_counter()
-    problem = claim.build()
+    problem = problem if problem is not None else claim.build()
     stats: dict = {"variables": len(problem.names)}
 
     def refuted(z, how: str) -> VerificationResult:
@@ -264,10 +279,14 @@ def verify_claim(
                else "branch-and-bound found a violating point")
         result = refuted(out.counterexample, how)
     elif out.status == "certified":
+        if problem.region is not None:
+            from .region import inside_box
+
+            stats["region_inside_box"] = inside_box(problem, problem.region)
         stats["wall_s"] = time.perf_counter() - start
         result = VerificationResult(
             "certified", level, f"{problem.statement}: proven on {out.proven} boxes "
-            f"({out.excluded} excluded) in {out.wall_s:.3g} s", claim, problem, None, stats)
+            f"({out.excluded} excluded)", claim, problem, None, stats)
     else:
         result = undecided(f"{out.reason}; {out.remaining_lo.shape[1]} boxes "
                            f"({100 * out.remaining_volume_fraction:.3g} % of the volume) remain")
@@ -275,6 +294,28 @@ def verify_claim(
                             for k in range(min(200, out.remaining_lo.shape[1]))]
     result.leaves = out.leaves
     return result
+
+
+_INTERVAL_CACHE: dict = {}
+
+
+def interval_function(fn: ca.Function):
+    """The :class:`~ehopt.verify.interval.IntervalFunction` of ``fn``, kept for reuse (a few)."""
+    from .interval import IntervalFunction
+
+    key = id(fn)
+    hit = _INTERVAL_CACHE.get(key)
+    if hit is None or hit[0] is not fn:
+        if len(_INTERVAL_CACHE) >= 16:
+            _INTERVAL_CACHE.pop(next(iter(_INTERVAL_CACHE)))
+        hit = _INTERVAL_CACHE[key] = (fn, IntervalFunction(fn))
+    return hit[1]
+
+
+def confirm_violation(problem: Problem, z) -> bool:
+    """Whether ``z`` violates the claim in exact arithmetic (and lies in its region, if any):
+    :meth:`~ehopt.verify.claims.Problem.confirm`."""
+    return bool(problem.confirm(np.asarray(z, dtype=float)).confirmed)
 
 
 def _names(names: list[str], limit: int = 4) -> str:
@@ -345,7 +386,8 @@ def replay(problem: Problem, x0: np.ndarray, w: np.ndarray, steps: int = 200) ->
             [ca.jacobian(problem.system.f, problem.system.x)],
         )(x0, w)
     )
-    # (a counterexample where the claim is undefined may have a NaN Jacobian)
+    # an infinite or NaN Jacobian (sqrt at 0, a point where the claim is undefined) gives no
+    # step limit: the other limits still apply
     rho = float(np.max(np.abs(np.linalg.eigvals(J)))) if J.size and np.isfinite(J).all() else 0.0
     speed = max(abs(Vd0), abs(cond0), 1e-300)
     horizon = float(np.clip(0.1 * (abs(V0) + 1e-12) / speed, 1e-12, 1.0))
@@ -361,7 +403,8 @@ def replay(problem: Problem, x0: np.ndarray, w: np.ndarray, steps: int = 200) ->
             for s in problem.system.states
         ]
     )
-    rel = np.max(np.where(widths > 0, f0 / widths, 0.0)) if f0.size else 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):  # infinite widths and rates
+        rel = np.max(np.where(widths > 0, f0 / widths, 0.0)) if f0.size else 0.0
     if rel > 0:
         horizon = min(horizon, 0.01 / rel)
     h = horizon / steps

@@ -44,40 +44,13 @@ import numpy as np
 from ..errors import InputError
 from ..records import read_toml
 from .expr import collecting, parse_expression
+from .schema import located, validate
 from .sound import SoundForm
-from .systems import SYSTEMS, System, build_system
+from .systems import System, build_system
 
 __all__ = ["Claim", "Problem", "load_claim", "CONDITIONS"]
 
 CONDITIONS = ("decrease", "bound")
-_CLAIM_KEYS = {
-    "name",
-    "description",
-    "system",
-    "controller",
-    "lyapunov",
-    "condition",
-    "level",
-    "neighbourhood",
-    "rate",
-    "offset",
-    "eliminate",
-    "matrix",
-    "input_matrix",
-    "expect",
-}
-_TABLES = {"claim", "states", "inputs", "gains", "plant", "rbf", "budget", "dynamics", "constants"}
-
-
-def _interval(name: str, value) -> tuple[float, float]:
-    ok = (
-        isinstance(value, list)
-        and len(value) == 2
-        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-    )
-    if not ok or not all(math.isfinite(v) for v in value) or value[0] > value[1]:
-        raise InputError(name, value, "an interval [lo, hi] of finite numbers with lo <= hi")
-    return float(value[0]), float(value[1])
 
 
 @dataclass(frozen=True)
@@ -114,15 +87,18 @@ class Claim:
 
     @property
     def budget(self) -> dict:
-        b = self.data.get("budget", {})
+        b = self.data.get("budget", {})  # validated: a whole number and a finite number
         return {
             "max_boxes": int(b.get("max_boxes", 2_000_000)),
             "max_seconds": float(b.get("max_seconds", 120.0)),
         }
 
     def build(self) -> Problem:
-        """Build the system, V, V' and the condition (may raise InputError)."""
-        return Problem.from_claim(self)
+        """Build the system, V, V' and the condition (may raise InputError, naming the file)."""
+        try:
+            return Problem.from_claim(self)
+        except InputError as exc:
+            raise located(str(self.path) if self.path else None, exc) from None
 
 
 def load_claim(path: str | Path) -> Claim:
@@ -133,50 +109,12 @@ def load_claim(path: str | Path) -> Claim:
 
 
 def claim_from_dict(data: dict, *, path: Path | None = None, name: str | None = None) -> Claim:
-    """Validate the tables of a claim (as read from TOML)."""
-    where = str(path) if path else "claim"
-    for key in data:
-        if key not in _TABLES:
-            raise InputError(
-                f"{where}: [{key}]", data[key], f"only the tables {', '.join(sorted(_TABLES))}"
-            )
-        if not isinstance(data[key], dict):
-            raise InputError(f"{where}: {key}", data[key], "a table")
-    if "claim" not in data:
-        raise InputError(where, "no [claim] table", "a [claim] table")
+    """Validate the tables of a claim (as read from TOML); errors name the file (if any)."""
+    try:
+        states, inputs = validate(data)
+    except InputError as exc:
+        raise located(str(path) if path else None, exc) from None
     table = data["claim"]
-    for key in table:
-        if key not in _CLAIM_KEYS:
-            raise InputError(
-                f"claim.{key}",
-                table[key],
-                f"no such key; valid keys: {', '.join(sorted(_CLAIM_KEYS))}",
-            )
-    system = table.get("system")
-    if system not in SYSTEMS:
-        raise InputError("claim.system", system, f"one of {', '.join(SYSTEMS)}")
-    cond = table.get("condition", "decrease")
-    if cond not in CONDITIONS:
-        raise InputError("claim.condition", cond, f"one of {', '.join(CONDITIONS)}")
-    if "lyapunov" not in table:
-        raise InputError("claim.lyapunov", None, "an expression for V")
-    level = table.get("level", 0.0)
-    if (
-        isinstance(level, bool)
-        or not isinstance(level, (int, float))
-        or not math.isfinite(level)
-        or level < 0
-    ):
-        raise InputError("claim.level", level, "a finite number >= 0")
-    expect = table.get("expect")
-    if expect is not None and expect not in ("certified", "refuted", "undecided"):
-        raise InputError("claim.expect", expect, "certified, refuted or undecided")
-    states = {k: _interval(f"states.{k}", v) for k, v in data.get("states", {}).items()}
-    inputs = {k: _interval(f"inputs.{k}", v) for k, v in data.get("inputs", {}).items()}
-    for key in ("max_boxes", "max_seconds"):
-        v = data.get("budget", {}).get(key)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or v <= 0):
-            raise InputError(f"budget.{key}", v, "a number > 0")
     nm = name or table.get("name") or (path.stem if path else "claim")
     return Claim(name=str(nm), path=path, data=data, states=states, inputs=inputs)
 
@@ -210,6 +148,19 @@ class Problem:
     bound_rate: float | None = None
     bound_offset: float | None = None
     sound: SoundForm | None = None
+    region: float | None = None
+    region_fn: ca.Function | None = None
+
+    def with_region(self, region: float | None) -> Problem:
+        """The same problem on the domain ``{V <= region}`` (intersected with the box)."""
+        import dataclasses
+
+        base = self.statement.split(" and V <= ")[0]
+        if region is None:
+            return dataclasses.replace(self, region=None, region_fn=None, statement=base)
+        fn = self.region_fn or ca.Function("region", [self.z], [self.V])
+        return dataclasses.replace(self, region=float(region), region_fn=fn,
+                                   statement=f"{base} and V <= {float(region):.6g}")
 
     @classmethod
     def from_claim(cls, claim: Claim) -> Problem:
@@ -340,6 +291,11 @@ class Problem:
         hi = np.array(
             [claim.states[s][1] for s in keep] + [claim.inputs[s][1] for s in system.inputs]
         )
+        _check_built(t, system, V, neighbourhood, bound_rate, bound_offset)
+        region = float(t["region"]) if "region" in t else None
+        region_fn = ca.Function("region", [z], [V]) if region is not None else None
+        if region is not None:
+            statement += f" and V <= {region:.6g}"
         check = ca.Function("check", [z], [condition, neighbourhood])
         if check.has_free():
             raise InputError(
@@ -372,21 +328,70 @@ class Problem:
             sound=sound,
             bound_rate=bound_rate,
             bound_offset=bound_offset,
+            region=region,
+            region_fn=region_fn,
         )
 
-    def violates(self, cond: np.ndarray, neigh: np.ndarray) -> np.ndarray:
+    def violates(self, cond: np.ndarray, neigh: np.ndarray, Z: np.ndarray | None = None
+                 ) -> np.ndarray:
         """Which points (floating-point values) are candidate violations of the claim: V' >= 0
         outside the neighbourhood (for a bound claim too: a float 0 may be positive exactly).
-        Only :meth:`confirm` turns a candidate into a refutation."""
-        outside = neigh > self.level
-        return outside & (cond >= 0)
+        Only :meth:`confirm` turns a candidate into a refutation.
+
+        ``Z`` (the points, one per column) is needed when the claim has a region: a point
+        outside ``{V <= region}`` (in floating point) is no candidate.
+        """
+        out = (neigh > self.level) & (cond >= 0)
+        if self.region is not None and out.any():
+            if Z is None:
+                raise ValueError("a claim with a region needs the points")
+            idx = np.flatnonzero(out)  # V only where it matters: usually at no point at all
+            out[idx] = self.in_region(np.asarray(Z)[:, idx])
+        return out
+
+    def in_region(self, Z: np.ndarray) -> np.ndarray:
+        """Which points (columns of Z) lie in ``{V <= region}`` in floating point."""
+        Z = np.asarray(Z, dtype=float).reshape(len(self.names), -1)
+        if self.region is None:
+            return np.ones(Z.shape[1], dtype=bool)
+        v = np.asarray(self.region_fn.map(Z.shape[1])(Z), dtype=float).ravel()
+        return v <= self.region
 
     def confirm(self, z: np.ndarray):
-        """Whether the point z violates the claim in exact arithmetic (see exact.confirm)."""
-        from .exact import confirm
+        """Whether the point z violates the claim in exact arithmetic (see exact.confirm); with
+        a region, z must also be proven to lie in it."""
+        from .exact import Confirmation, confirm
 
         x, w = self.split_point(np.asarray(z, dtype=float))
-        return confirm(self.sound, x, w, strict=self.strict, level=self.level)
+        c = confirm(self.sound, x, w, strict=self.strict, level=self.level)
+        if c.confirmed and self.region is not None and not self.region_upper(z) <= self.region:
+            return Confirmation(False, c.kind, "not confirmed in exact arithmetic (V is not "
+                                f"proven <= {self.region:.6g} there)", c.condition,
+                                c.neighbourhood)
+        return c
+
+    def region_sound_function(self) -> ca.Function:
+        """(z, p) -> V in the claim's exact form (constants as symbols), for the interval
+        evaluator (no eliminated states: a region and eliminate are exclusive)."""
+        return ca.Function("sound_region", [self.sound.z, self.sound.p], [self.sound.V])
+
+    def region_upper(self, z: np.ndarray) -> float:
+        """An upper bound of the exact V at the point z (inf where it is not known)."""
+        from mpmath.libmp import to_float
+
+        from .exact import ExactFunction
+        from .expr import EXACT_PREC
+
+        sound = self.sound
+        key = id(sound)
+        if _EXACT_V.get(key, (None,))[0] is not sound:
+            _EXACT_V.clear()  # one problem at a time is enough (maximize-region, refutations)
+            f = ca.Function("exact_V", [sound.x, sound.w, sound.p], [sound.V])
+            _EXACT_V[key] = (sound, ExactFunction(f))
+        x, w = self.split_point(np.asarray(z, dtype=float))
+        consts = [c.interval(EXACT_PREC) for c in sound.constants]
+        v = _EXACT_V[key][1](list(x), list(w), consts)[0][0]
+        return float("inf") if v is None else float(to_float(v._mpi_[1], rnd="c"))
 
     def split_point(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Full state (eliminated states at 0) and inputs of a point z."""
@@ -397,3 +402,36 @@ class Problem:
             x[self.system.states.index(s)] = v
         w = np.asarray(z[self.n_states :], dtype=float)
         return x, w
+
+
+_EXACT_V: dict = {}
+
+
+def _check_built(t: dict, system: System, V, neighbourhood, rate, offset) -> None:
+    """What needs the built expressions (docs/verification.md, "Input rules").
+
+    V' = grad_x(V) f is the time derivative only if V depends on the states alone (an input's
+    rate is unknown), and a V of no state is no Lyapunov function; the branch-and-bound collapses
+    inputs and excludes boxes by the neighbourhood, both sound only for a neighbourhood of the
+    states alone; a bound's rate and offset must be finite numbers.
+    """
+    _states_only("claim.lyapunov", t["lyapunov"], V, system)
+    if t.get("condition", "decrease") == "decrease":
+        _states_only("claim.neighbourhood", t.get("neighbourhood", t["lyapunov"]), neighbourhood,
+                     system)
+    else:
+        for key, value in (("rate", rate), ("offset", offset)):
+            if not math.isfinite(value):
+                raise InputError(f"claim.{key}", t.get(key), f"a finite value (it is {value})")
+
+
+def _states_only(field: str, text: str, expr: ca.SX, system: System) -> None:
+    """Refuse an expression that depends on an input, or on no state."""
+    used = [system.inputs[i] for i in range(system.w.numel())
+            if ca.depends_on(expr, system.w[i])]
+    if used:
+        raise InputError(field, text, f"an expression of the states only (it depends on the "
+                         f"input{'s' if len(used) > 1 else ''} {', '.join(used)})")
+    if not any(ca.depends_on(expr, system.x[i]) for i in range(system.x.numel())):
+        raise InputError(field, text, f"an expression of the states ({', '.join(system.states)})"
+                         "; it depends on none")

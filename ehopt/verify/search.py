@@ -70,7 +70,7 @@ def sample(problem, n_points: int = 2**16, seed: int = 0) -> SearchOutcome:
     outside = neigh > problem.level
     score = np.where(outside & np.isfinite(cond), cond, -np.inf)
     order = np.argsort(score)[::-1][:16]
-    bad = problem.violates(cond, neigh)
+    bad = problem.violates(cond, neigh, Z)
     cex = Z[:, int(np.argmax(np.where(bad, cond, -np.inf)))].copy() if bad.any() else None
     worst = float(score.max()) if np.isfinite(score).any() else float("-inf")
     return SearchOutcome(cex, worst, Z.shape[1], time.perf_counter() - start, Z[:, order])
@@ -101,6 +101,11 @@ def worst_case_search(
     if problem.strict and ca.jacobian(ny, y).nnz() > 0:
         nlp["g"] = ny
         lbg, ubg = problem.level, ca.inf
+    if problem.region is not None:  # stay in {V <= region}
+        vy = ca.substitute(problem.region_fn(z), z, zy)
+        nlp["g"] = ca.vertcat(nlp["g"], vy) if "g" in nlp else vy
+        lbg = [problem.level, -ca.inf] if lbg is not None else -ca.inf
+        ubg = [ca.inf, problem.region] if ubg is not None else problem.region
     opts = {
         "ipopt.print_level": 0,
         "print_time": False,
@@ -135,7 +140,7 @@ def worst_case_search(
         score = np.where(outside, c, -np.inf)
         k = int(np.argmax(score))
         best_c, best_z = float(score[k]), Z[:, k]
-        bad = problem.violates(c, nb)
+        bad = problem.violates(c, nb, Z)
         cex = Z[:, int(np.argmax(np.where(bad, c, -np.inf)))].copy() if bad.any() else None
     else:
         cex = None

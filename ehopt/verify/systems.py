@@ -100,7 +100,7 @@ def _linear(spec: dict) -> System:
     n = len(states)
     try:
         A = np.asarray(spec.get("matrix"), dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         A = np.full((0, 0), np.nan)
     if A.shape != (n, n) or not np.all(np.isfinite(A)):
         raise InputError(
@@ -114,7 +114,7 @@ def _linear(spec: dict) -> System:
     if w.numel():
         try:
             B = np.asarray(spec.get("input_matrix", np.zeros((n, w.numel()))), dtype=float)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             B = np.full((0, 0), np.nan)
         if B.shape != (n, w.numel()) or not np.all(np.isfinite(B)):
             raise InputError(
@@ -221,7 +221,11 @@ def _controller_system(spec: dict) -> System:
         checks["error_dynamics"] = _check_error_dynamics(
             d, G, P, s1_rate, switching, corrected, kind
         )
-    names = {**xs, **ws, **G, **{k: v for k, v in P.items()}}
+    clash = sorted((set(xs) | set(ws)) & (set(G) | set(P)) | (set(G) & set(P)))
+    if clash:  # a name two things answer to: refuse rather than let one silently win
+        raise InputError("claim.controller", name, f"gains, parameters, states and inputs with "
+                         f"distinct names ({', '.join(clash)} is used twice)")
+    names = {**xs, **ws, **G, **P}
     return System(kind, states, inputs, x, w, f, names, checks)
 
 
