@@ -1,0 +1,304 @@
+"""The tuning problem: decision variables, objectives, constraints, and their fine-grid evaluation.
+
+See ``docs/tuning.md`` for the derivation and the reasons behind each constraint. Both solvers
+(:mod:`ehopt.tune.nlp`, :mod:`ehopt.tune.lmi`) take a :class:`TuningProblem` and return gains;
+:func:`evaluate` is the judge of both: it simulates every scenario at the controller's fine step and
+measures exactly what the constraints and objectives name.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..closedloop import ClosedLoop, build_closed_loop
+from ..errors import InputError
+from ..params import PlantParams
+from ..records import Record
+from ..scenarios import Scenario, load_scenario
+from ..simulate import Simulator
+
+__all__ = [
+    "OBJECTIVES",
+    "METHODS",
+    "Decision",
+    "NoiseModel",
+    "TuningProblem",
+    "ScenarioEval",
+    "parse_vary",
+    "activity",
+    "evaluate",
+]
+
+OBJECTIVES = ("activity", "omega", "error")
+METHODS = ("nlp", "lmi")
+DEFAULT_VARY = ("k1", "c_e1", "mu", "mu2", "omega_e")
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One tuned gain with its bounds (in the gain's own unit)."""
+
+    name: str
+    lo: float
+    hi: float
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Sensor noise the linear (LMI) model and the certified bound assume.
+
+    ``sigma_*`` are RMS values; the peak-to-peak bounds treat the noise as bounded by
+    ``peak_factor`` sigma (band-limited Gaussian noise exceeds 3 sigma 0.3 % of the time).
+    """
+
+    sigma_y: float = 1e-6
+    """Position noise RMS [m] (issue 8: about 1 um)."""
+    sigma_p: float = 0.05e6
+    """Pressure noise RMS per chamber [Pa] (issue 8: about 0.05 MPa)."""
+    bandwidth: float = 2 * math.pi * 1000.0
+    """Noise bandwidth [rad/s] (white up to the Nyquist frequency of a 2 kHz controller)."""
+    peak_factor: float = 3.0
+    """Peak bound as a multiple of the RMS [-]."""
+
+    @property
+    def sigmas(self) -> np.ndarray:
+        return np.array([self.sigma_y, self.sigma_p, self.sigma_p])
+
+
+@dataclass(frozen=True)
+class TuningProblem:
+    """Everything a solver needs; validated by :meth:`create`.
+
+    Attributes
+    ----------
+    controller : str
+        Registered controller name (a backstepping law: the certified bound needs a step-1 claim).
+    scenarios : tuple of Scenario
+        Scenarios every constraint must hold on.
+    bound : float
+        E_max [m]: simulated max |e1| and the certified ultimate |e1| bound must not exceed it.
+    objective : str
+        ``activity`` (RMS du/dt [V/s]), ``omega`` (omega_e [rad/s]) or ``error`` (max |e1| [m]).
+    vary : tuple of Decision
+        The tuned gains; the others keep their start values.
+    start : Record
+        Start (and fixed) gains.
+    plant : PlantParams
+        True and nominal plant.
+    u_margin : float
+        |u| <= u_margin u_max on every scenario [-].
+    valve_bandwidth : float
+        Servo-valve bandwidth [rad/s]; the loop crossover must stay below
+        ``bandwidth_fraction`` times it.
+    bandwidth_fraction : float
+        See ``valve_bandwidth`` [-].
+    omega_max : float
+        Largest admissible ESO bandwidth [rad/s].
+    noise : NoiseModel
+        Noise the LMI route and the certified bound assume.
+    dt : float
+        Fine simulation step [s] (the controller's recommended step by default).
+    duration : float or None
+        Simulated time [s] (the scenarios' own by default; tests use short horizons).
+    """
+
+    controller: str
+    scenarios: tuple[Scenario, ...]
+    bound: float
+    objective: str
+    vary: tuple[Decision, ...]
+    start: Record
+    plant: PlantParams = field(default_factory=PlantParams)
+    u_margin: float = 0.8
+    valve_bandwidth: float = 2 * math.pi * 100.0
+    bandwidth_fraction: float = 0.5
+    omega_max: float = 5000.0
+    noise: NoiseModel = field(default_factory=NoiseModel)
+    dt: float = 1e-4
+    duration: float | None = None
+
+    @classmethod
+    def create(
+        cls,
+        controller: str,
+        scenarios=("low-speed", "high-speed"),
+        bound: float = 1e-5,
+        objective: str = "activity",
+        vary: str | None = None,
+        start: Record | None = None,
+        **kwargs,
+    ) -> TuningProblem:
+        """Validate the request (one-line InputError) before anything is computed."""
+        from ..controllers import get_controller
+
+        ctrl = get_controller(controller)
+        if not hasattr(ctrl, "layout"):
+            raise InputError(
+                "--controller", controller,
+                "a backstepping law with a step-1 claim (rbfsmeso-corrected or rbfsmeso)",
+            )
+        if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not (
+            math.isfinite(bound) and 0 < bound < 0.1
+        ):
+            raise InputError("--bound", bound, "a tracking-error bound in (0, 0.1) m")
+        if objective not in OBJECTIVES:
+            raise InputError("--objective", objective, f"one of {', '.join(OBJECTIVES)}")
+        if not scenarios:
+            raise InputError("--scenario", scenarios, "at least one scenario")
+        scen = tuple(s if isinstance(s, Scenario) else load_scenario(s) for s in scenarios)
+        start = ctrl.default_gains() if start is None else start
+        decisions = parse_vary(vary, start)
+        if objective == "omega" and "omega_e" not in [d.name for d in decisions]:
+            raise InputError("--vary", vary, "a list including omega_e for --objective omega")
+        dt = kwargs.pop("dt", None) or ctrl.recommended_dt
+        return cls(controller=controller, scenarios=scen, bound=float(bound), objective=objective,
+                   vary=decisions, start=start, dt=dt, **kwargs)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(d.name for d in self.vary)
+
+    @property
+    def loop_bandwidth_max(self) -> float:
+        """Largest admissible loop crossover [rad/s]."""
+        return self.bandwidth_fraction * self.valve_bandwidth
+
+    def gains(self, values) -> Record:
+        """Start gains with the varied ones replaced by ``values`` (in ``vary`` order)."""
+        return self.start.replace(**{n: float(v) for n, v in zip(self.names, values)})
+
+    def values(self, gains: Record) -> np.ndarray:
+        return np.array([getattr(gains, n) for n in self.names], dtype=float)
+
+    def clip(self, values) -> np.ndarray:
+        lo = np.array([d.lo for d in self.vary])
+        hi = np.array([d.hi for d in self.vary])
+        return np.clip(np.asarray(values, dtype=float), lo, hi)
+
+
+def parse_vary(text: str | None, start: Record) -> tuple[Decision, ...]:
+    """``"k1,c_e1=2:40,omega_e"``: gains to tune, optional ``lo:hi`` bounds.
+
+    Without bounds a gain ranges over [start/10, 10 start] (within the field's valid range).
+    """
+    if text is None:
+        items = [n for n in DEFAULT_VARY if n in start.names()]
+    else:
+        items = [s.strip() for s in str(text).split(",") if s.strip()]
+        if not items:
+            raise InputError("--vary", text, "a comma-separated list of gain names")
+    out, seen = [], set()
+    for item in items:
+        name, _, rng = item.partition("=")
+        name = name.strip()
+        if name not in start.names():
+            raise InputError("--vary", name, f"gain names among {', '.join(start.names())}")
+        if name in seen:
+            raise InputError("--vary", name, "each gain once")
+        seen.add(name)
+        x0 = float(getattr(start, name))
+        if rng:
+            try:
+                lo, hi = (float(v) for v in rng.split(":"))
+            except ValueError:
+                raise InputError(f"--vary {name}", rng, "bounds lo:hi (numbers)") from None
+        else:
+            lo, hi = x0 / 10, x0 * 10
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= x0 <= hi):
+            raise InputError(
+                f"--vary {name}", rng or f"{lo}:{hi}",
+                f"bounds 0 < lo <= start ({x0:g}) <= hi (tuning works on log-gains)",
+            )
+        out.append(Decision(name, lo, hi))
+    return tuple(out)
+
+
+def activity(t: np.ndarray, u: np.ndarray) -> float:
+    """RMS of du/dt [V/s] from recorded samples (first differences)."""
+    if len(t) < 2:
+        return float("nan")
+    return float(np.sqrt(np.mean((np.diff(u) / np.diff(t)) ** 2)))
+
+
+@dataclass
+class ScenarioEval:
+    """Fine-grid figures of one gain set on one scenario."""
+
+    scenario: str
+    status: str
+    message: str
+    max_abs_error_m: float
+    activity: float
+    max_abs_u: float
+    pressure_min: float
+    pressure_max: float
+    max_abs_e3: float
+    result: object = None
+
+    def summary(self) -> dict:
+        return {"max_abs_error_m": self.max_abs_error_m, "activity": self.activity,
+                "max_abs_u": self.max_abs_u, "status": self.status}
+
+
+class Evaluator:
+    """Compiled fine-step simulator of the problem's controller (one compile per structure)."""
+
+    def __init__(self, problem: TuningProblem, loop: ClosedLoop | None = None):
+        self.problem = problem
+        self.loop = loop or build_closed_loop(problem.controller)
+        self.sim = Simulator(self.loop, dt=problem.dt)
+        self.runs = 0
+
+    def __call__(self, gains: Record) -> list[ScenarioEval]:
+        return [self.scenario(gains, s) for s in self.problem.scenarios]
+
+    def scenario(self, gains: Record, scenario: Scenario) -> ScenarioEval:
+        self.runs += 1
+        res = self.sim.run(self.problem.plant, gains, scenario, duration=self.problem.duration)
+        p1, p2 = res["p1"], res["p2"]
+        e3 = res["e3"] if "e3" in res.output_names else np.zeros(1)
+        return ScenarioEval(
+            scenario=scenario.name, status=res.status, message=res.message,
+            max_abs_error_m=res.metrics["max_abs_error_m"], activity=activity(res.t, res["u"]),
+            max_abs_u=res.metrics["max_abs_u"],
+            pressure_min=float(min(p1.min(), p2.min())), pressure_max=float(max(p1.max(), p2.max())),
+            max_abs_e3=float(np.max(np.abs(e3))), result=res,
+        )
+
+
+def evaluate(problem: TuningProblem, gains: Record, evaluator: Evaluator | None = None):
+    """Fine-grid evaluation of ``gains`` on every scenario (list of :class:`ScenarioEval`)."""
+    return (evaluator or Evaluator(problem))(gains)
+
+
+def violations(problem: TuningProblem, evals: list[ScenarioEval], extra: dict | None = None):
+    """Constraints violated by fine-grid figures: list of ``(name, value, limit, unit)``.
+
+    ``extra`` adds model constraints computed elsewhere: ``loop_bandwidth`` [rad/s] and
+    ``certified_bound`` [m] (None when no certificate could be obtained).
+    """
+    P = problem.plant
+    out = []
+    for ev in evals:
+        s = ev.scenario
+        if ev.status != "ok":
+            out.append((f"simulation ({s})", ev.message, "completes", ""))
+            continue
+        if ev.max_abs_error_m > problem.bound:
+            out.append((f"simulated max |e1| ({s})", ev.max_abs_error_m, problem.bound, "m"))
+        if ev.max_abs_u > problem.u_margin * P.input_limit:
+            out.append((f"max |u| ({s})", ev.max_abs_u, problem.u_margin * P.input_limit, "V"))
+        if ev.pressure_min < P.return_pressure or ev.pressure_max > P.supply_pressure:
+            out.append((f"pressures ({s})", [ev.pressure_min, ev.pressure_max],
+                        [P.return_pressure, P.supply_pressure], "Pa"))
+    extra = extra or {}
+    if "loop_bandwidth" in extra and extra["loop_bandwidth"] > problem.loop_bandwidth_max:
+        out.append(("loop bandwidth", extra["loop_bandwidth"], problem.loop_bandwidth_max, "rad/s"))
+    if "certified_bound" in extra:
+        cb = extra["certified_bound"]
+        if cb is None or cb > problem.bound:
+            out.append(("certified |e1| bound", cb, problem.bound, "m"))
+    return out
