@@ -34,7 +34,7 @@ __all__ = [
 
 OBJECTIVES = ("activity", "omega", "error")
 METHODS = ("nlp", "lmi")
-DEFAULT_VARY = ("k1", "c_e1", "mu", "mu2", "omega_e")
+DEFAULT_VARY = ("k1", "c_e1", "mu", "eta1", "mu2", "K2", "omega_e")
 
 
 @dataclass(frozen=True)
@@ -90,9 +90,9 @@ class TuningProblem:
         True and nominal plant.
     u_margin : float
         |u| <= u_margin u_max on every scenario [-].
-    valve_bandwidth : float
+    valve_bandwidth : float or None
         Servo-valve bandwidth [rad/s]; the loop crossover must stay below
-        ``bandwidth_fraction`` times it.
+        ``bandwidth_fraction`` times it. None: an ideal valve, no bandwidth constraint.
     bandwidth_fraction : float
         See ``valve_bandwidth`` [-].
     omega_max : float
@@ -103,6 +103,9 @@ class TuningProblem:
         Fine simulation step [s] (the controller's recommended step by default).
     duration : float or None
         Simulated time [s] (the scenarios' own by default; tests use short horizons).
+    noisy_plant : bool
+        Whether the simulated plant has sensor noise (then the certified bound and the peak
+        bound include it); the ideal plant has none, and ``noise`` is only the H2 design model.
     """
 
     controller: str
@@ -113,12 +116,13 @@ class TuningProblem:
     start: Record
     plant: PlantParams = field(default_factory=PlantParams)
     u_margin: float = 0.8
-    valve_bandwidth: float = 2 * math.pi * 100.0
+    valve_bandwidth: float | None = None
     bandwidth_fraction: float = 0.5
     omega_max: float = 5000.0
     noise: NoiseModel = field(default_factory=NoiseModel)
     dt: float = 1e-4
     duration: float | None = None
+    noisy_plant: bool = False
 
     @classmethod
     def create(
@@ -151,6 +155,13 @@ class TuningProblem:
         scen = tuple(s if isinstance(s, Scenario) else load_scenario(s) for s in scenarios)
         start = ctrl.default_gains() if start is None else start
         decisions = parse_vary(vary, start)
+        omega_max = kwargs.get("omega_max", cls.omega_max)
+        decisions = tuple(
+            Decision(d.name, d.lo, min(d.hi, omega_max)) if d.name == "omega_e" else d
+            for d in decisions
+        )
+        if start.omega_e > omega_max:
+            raise InputError("gains.omega_e", start.omega_e, f"a start value <= {omega_max:g} rad/s")
         if objective == "omega" and "omega_e" not in [d.name for d in decisions]:
             raise InputError("--vary", vary, "a list including omega_e for --objective omega")
         dt = kwargs.pop("dt", None) or ctrl.recommended_dt
@@ -162,8 +173,10 @@ class TuningProblem:
         return tuple(d.name for d in self.vary)
 
     @property
-    def loop_bandwidth_max(self) -> float:
-        """Largest admissible loop crossover [rad/s]."""
+    def loop_bandwidth_max(self) -> float | None:
+        """Largest admissible loop crossover [rad/s] (None: no constraint)."""
+        if self.valve_bandwidth is None:
+            return None
         return self.bandwidth_fraction * self.valve_bandwidth
 
     def gains(self, values) -> Record:
@@ -182,7 +195,7 @@ class TuningProblem:
 def parse_vary(text: str | None, start: Record) -> tuple[Decision, ...]:
     """``"k1,c_e1=2:40,omega_e"``: gains to tune, optional ``lo:hi`` bounds.
 
-    Without bounds a gain ranges over [start/10, 10 start] (within the field's valid range).
+    Without bounds a gain ranges over [start/100, 100 start].
     """
     if text is None:
         items = [n for n in DEFAULT_VARY if n in start.names()]
@@ -206,7 +219,7 @@ def parse_vary(text: str | None, start: Record) -> tuple[Decision, ...]:
             except ValueError:
                 raise InputError(f"--vary {name}", rng, "bounds lo:hi (numbers)") from None
         else:
-            lo, hi = x0 / 10, x0 * 10
+            lo, hi = x0 / 100, x0 * 100
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= x0 <= hi):
             raise InputError(
                 f"--vary {name}", rng or f"{lo}:{hi}",
@@ -295,8 +308,9 @@ def violations(problem: TuningProblem, evals: list[ScenarioEval], extra: dict | 
             out.append((f"pressures ({s})", [ev.pressure_min, ev.pressure_max],
                         [P.return_pressure, P.supply_pressure], "Pa"))
     extra = extra or {}
-    if "loop_bandwidth" in extra and extra["loop_bandwidth"] > problem.loop_bandwidth_max:
-        out.append(("loop bandwidth", extra["loop_bandwidth"], problem.loop_bandwidth_max, "rad/s"))
+    wl = problem.loop_bandwidth_max
+    if wl is not None and extra.get("loop_bandwidth", 0.0) > wl:
+        out.append(("loop bandwidth", extra["loop_bandwidth"], wl, "rad/s"))
     if "certified_bound" in extra:
         cb = extra["certified_bound"]
         if cb is None or cb > problem.bound:
