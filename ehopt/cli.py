@@ -1,4 +1,4 @@
-"""Command-line interface: ``ehopt simulate | derive | reproduce | verify | report``.
+"""Command-line interface: ``ehopt simulate | derive | reproduce | verify | report | tune``.
 
 Exit codes: 0 success (for ``verify``: certified), 1 a run failed (``verify``: refuted),
 2 bad input (one line on stderr, no traceback), 3 ``verify`` undecided.
@@ -331,6 +331,12 @@ def _cmd_report(args) -> int:
     return _outcome_code(results)
 
 
+def _tune_args(sub) -> None:
+    from .tune.cli import add_parser  # ehopt tune lives in its own subpackage
+
+    add_parser(sub)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="ehopt", description="Electro-hydraulic actuator control workbench.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -339,6 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     _reproduce_args(sub)
     _verify_args(sub)
     _report_args(sub)
+    _tune_args(sub)
     return parser
 
 

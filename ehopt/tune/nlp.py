@@ -1,0 +1,271 @@
+"""NLP route: IPOPT through the discretised closed loop, exact AD gradients, on windows.
+
+Decision variables are the log-gains ``z`` (plus the epigraph variables of the objective and of
+max |e3|). The closed loop is integrated by the simulator's own compiled-step construction
+(RK4 ``mapaccum``, parameters as inputs) at a coarser step, over **windows** around the worst-error
+times of the fine simulation at the start gains (each window starts from the fine simulation's
+state there); the max |e1|, |u| and pressure constraints are epigraph constraints at every output
+sample of the windows. The certified bound enters through the step-1 claim's own formula (the
+s1 radius by unrolled Newton iterations), the loop bandwidth through ``|H(jw)|^2 <= 1`` on a
+frequency grid at two operating points. CasADi differentiates all of it exactly (forward mode:
+few decision variables, many constraints); IPOPT uses a limited-memory Hessian.
+
+The windows and the frozen initial states are approximations; :mod:`ehopt.tune.run` validates
+every result on the fine grid over the whole horizon and re-solves with a tightened bound if needed.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from ..observer import load_rate_bound
+from ..jit import compile_functions
+from ..simulate import Simulator
+from .certify import ESO_POSITION_NOISE_L1
+from .linear import build_linear_model
+from .models import operating_points
+
+__all__ = ["NLPResult", "solve_nlp", "windows"]
+
+
+@dataclass
+class NLPResult:
+    values: np.ndarray
+    history: list = field(default_factory=list)
+    stats: dict = field(default_factory=dict)
+
+
+def windows(evals, width: float, count: int) -> list[tuple[int, int, int]]:
+    """``(scenario index, first sample, last sample)`` around the ``count`` worst |e1| peaks."""
+    out = []
+    for k, ev in enumerate(evals):
+        res = ev.result
+        dt = float(res.t[1] - res.t[0])
+        e = np.abs(res["error"]).copy()
+        n_before, n_after = int(0.8 * width / dt), int(0.2 * width / dt)
+        for _ in range(count):
+            i = int(np.argmax(e))
+            if e[i] <= 0:
+                break
+            a, b = max(0, i - n_before), min(len(e) - 1, i + n_after)
+            out.append((k, a, b))
+            e[max(0, a - n_after):b + n_before] = 0  # the next peak elsewhere
+    return out
+
+
+def _s1_radius(mu, eta1, K1, rhs, iters: int = 40):
+    """Newton from below on the concave increasing ``mu r + (2/pi) eta1 atan(K1 r) = rhs``."""
+    c = 2 / math.pi * eta1
+    r = rhs / (mu + c * K1)
+    for _ in range(iters):
+        f = mu * r + c * ca.atan(K1 * r) - rhs
+        r = r - f / (mu + c * K1 / (1 + (K1 * r) ** 2))
+    return r
+
+
+def solve_nlp(problem, loop, evals, *, width: float = 0.5, count: int = 2,
+              dt: float | None = None, max_iter: int = 40, target: float | None = None,
+              progress=None, backend: str = "auto") -> NLPResult:
+    """Solve the tuning NLP from ``problem.start`` (see the module docstring).
+
+    The NLP is one Function ``F(x, p) -> (f, g)`` whose numeric data (window states and times,
+    parameter vectors, scalings) are all in ``p``, so its compiled library (with its Jacobian) is
+    cached by structure and reused by later runs.
+    """
+    clock = time.perf_counter()
+    P = problem.plant
+    target = problem.bound if target is None else target
+    names = problem.names
+    nz = len(names)
+    dt = dt or 2 * problem.dt
+    out_dt = float(evals[0].result.t[1] - evals[0].result.t[0])
+    wins = windows(evals, width, count)
+    wins += [wins[-1]] * (count * len(evals) - len(wins))  # fixed structure
+    n_samples = max(1, int(round(width / out_dt)))
+    sim = Simulator(loop, dt=dt, output_dt=out_dt, chunk=n_samples, backend="vm")
+    chunk = sim._chunk_function()  # noqa: SLF001 - the simulator's own step construction
+    oi = {n: i for i, n in enumerate(loop.output_names)}
+    si = {n: i for i, n in enumerate(loop.state_names)}
+    nx, npk = loop.n_states, loop.rhs.size1_in(2)
+    ga, ng = 2 * len(P.names()), len(problem.start.names())
+
+    z, E3, tau = ca.MX.sym("z", nz), ca.MX.sym("E3"), ca.MX.sym("tau")
+    pars, values = [], []
+
+    def par(name, value):
+        value = np.atleast_1d(np.asarray(value, dtype=float)).ravel()
+        sym = ca.MX.sym(name, value.size)
+        pars.append(sym)
+        values.append(value)
+        return sym
+
+    gvec0 = problem.start.to_vector()
+    gnames = problem.start.names()
+    fixed = par("fixed_gains", gvec0)
+    gains = [ca.exp(z[names.index(n)]) if n in names else fixed[i] for i, n in enumerate(gnames)]
+    G = dict(zip(gnames, gains))
+    gains_mx = ca.vertcat(*gains)
+    E3_0 = max(1.5 * max(ev.max_abs_e3 for ev in evals), 1e-9)
+    inv_bound, inv_u = par("inv_bound", 1 / problem.bound), par("inv_u", 1 / (problem.u_margin
+                                                                              * P.input_limit))
+    e3_scale = par("e3_scale", 1 / E3_0)
+    cons, lbg, ubg, act_terms = [], [], [], []
+    err_ub = 0.0 if problem.objective == "error" else target / problem.bound
+    span = P.supply_pressure - P.return_pressure
+    for w, (k, a, b) in enumerate(wins):
+        pw = par(f"p{w}", loop.pack(P, problem.start, problem.scenarios[k]))
+        p = ca.vertcat(pw[:ga], gains_mx, pw[ga + ng:])
+        res = evals[k].result
+        a = min(a, len(res.t) - 1 - n_samples) if len(res.t) > n_samples else 0
+        x0 = par(f"x{w}", res.states[a])
+        t0 = par(f"t{w}", res.t[a])
+        T = t0 + ca.DM(out_dt * np.arange(n_samples)).T
+        X, Y = chunk(x0, T, dt, p)
+        e, u = Y[oi["error"], :], Y[oi["u"], :]
+        shift = tau if problem.objective == "error" else 0
+        cons += [ca.vec(e) * inv_bound - shift, -ca.vec(e) * inv_bound - shift]
+        lbg += [-np.inf * np.ones(n_samples)] * 2
+        ubg += [err_ub * np.ones(n_samples)] * 2
+        cons.append(ca.vec(u) * inv_u)
+        lbg.append(-np.ones(n_samples))
+        ubg.append(np.ones(n_samples))
+        for name in ("p1", "p2"):
+            pr = (X[si[name], ::10] - P.return_pressure) / span
+            cons.append(ca.vec(pr))
+            lbg.append(np.zeros(pr.numel()))
+            ubg.append(np.ones(pr.numel()))
+        if "e3" in oi:
+            e3 = ca.vec(1.5 * Y[oi["e3"], :]) * e3_scale
+            cons += [e3 - E3, -e3 - E3]
+            lbg += [-np.inf * np.ones(n_samples)] * 2
+            ubg += [np.zeros(n_samples)] * 2
+        du = (u[1:] - u[:-1]) / out_dt
+        act_terms.append(ca.sumsqr(du) / (n_samples - 1))
+    activity_sq = sum(act_terms) / len(act_terms)
+    # certified bound by the claim's formula (2 % below the bound: the claim rounds up)
+    nm = problem.noise
+    for k, scen in enumerate(problem.scenarios):
+        rate = par(f"rate{k}", load_rate_bound(scen, P.mass))
+        D = 3.0 / G["omega_e"] * rate
+        if problem.noisy_plant:
+            D = D + G["omega_e"] ** 2 * ESO_POSITION_NOISE_L1 * nm.peak_factor * nm.sigma_y \
+                + 2 * P.area * nm.peak_factor * nm.sigma_p / P.mass
+        r = _s1_radius(G["mu"], G["eta1"], G["K1"], D + E3 / (e3_scale * P.mass))
+        bnd = 1.1 * r / (G["c_e1"] + G["k1"])
+        if problem.noisy_plant:
+            bnd = bnd + nm.peak_factor * nm.sigma_y
+        cons.append(bnd * inv_bound / 0.98)
+        lbg.append([-np.inf])
+        ubg.append([1.0])
+    # loop bandwidth: |H(jw)|^2 <= 1 above the admissible crossover
+    wl = problem.loop_bandwidth_max
+    if wl is not None:
+        lm = build_linear_model(loop)
+        ops = operating_points(problem, evals, per_scenario=1)[:2]
+        wpar = par("w_limit", wl)
+        for j, (k, op) in enumerate(ops):
+            pw = par(f"op_p{j}", loop.pack(P, problem.start, problem.scenarios[k]))
+            p = ca.vertcat(pw[:ga], gains_mx, pw[ga + ng:])
+            mats = lm.matrices(par(f"op_x{j}", op.x), par(f"op_r{j}", op.reference),
+                               par(f"op_f{j}", op.force), p)
+            A, B, C = mats[5], mats[6], mats[3]
+            n = A.shape[0]
+            for w in np.geomspace(1, 30, 6):
+                I = wpar * w * ca.MX.eye(n)
+                v = ca.solve(ca.blockcat([[-A, -I], [I, -A]]), ca.vertcat(B, ca.MX.zeros(n, 1)))
+                cons.append(ca.mtimes(C, v[:n]) ** 2 + ca.mtimes(C, v[n:]) ** 2)
+                lbg.append([-np.inf])
+                ubg.append([1.0])
+    xvar = ca.vertcat(z, E3, tau)
+    pvar = ca.vertcat(*pars)
+    pval = np.concatenate(values)
+    if problem.objective == "activity":
+        a_fun = ca.Function("a", [xvar, pvar], [activity_sq])
+        x_start = np.concatenate([np.log(problem.values(problem.start)), [1.0, 1.0]])
+        a0 = max(float(a_fun(x_start, pval)), 1e-30)
+        obj = activity_sq / par("a0", a0)
+        pvar, pval = ca.vertcat(*pars), np.concatenate(values)
+    elif problem.objective == "error":
+        obj = tau
+    else:
+        obj = z[names.index("omega_e")] - par("log_omega0", math.log(problem.start.omega_e))
+        pvar, pval = ca.vertcat(*pars), np.concatenate(values)
+    g = ca.vertcat(*cons)
+    F = ca.Function("tune_nlp", [xvar, pvar], [obj, g], ["x", "p"], ["f", "g"])
+    # Jacobian with respect to x only (forward mode, nz + 2 directions); the p blocks are
+    # structurally zero. CasADi's external loader uses "jac_<name>" for the derivatives.
+    f_out, g_out = ca.MX.sym("f", 1), ca.MX.sym("g", g.numel())
+    J = ca.Function(
+        "jac_tune_nlp", [xvar, pvar, f_out, g_out],
+        [ca.jacobian(obj, xvar), ca.MX(1, pvar.numel()), ca.jacobian(g, xvar),
+         ca.MX(g.numel(), pvar.numel())],
+        ["x", "p", "out_f", "out_g"], ["jac_f_x", "jac_f_p", "jac_g_x", "jac_g_p"],
+    )
+    compiled = compile_functions([F, J], name="tune_nlp", backend=backend,
+                                 flags=("-O1", "-fPIC", "-shared"))
+    nlp_fun = compiled.functions["tune_nlp"]
+    opts = {"ipopt": {"hessian_approximation": "limited-memory", "max_iter": max_iter,
+                      "tol": 1e-4, "acceptable_tol": 1e-3, "acceptable_iter": 3,
+                      "print_level": 0, "mu_strategy": "adaptive"},
+            "print_time": False}
+    if progress is not None:
+        opts["iteration_callback"] = _Progress(progress, max_iter, xvar.numel(), g.numel())
+    solver = ca.nlpsol("tune", "ipopt", nlp_fun, opts)
+    lo = np.log([d.lo for d in problem.vary])
+    hi = np.log([d.hi for d in problem.vary])
+    x0 = np.concatenate([np.log(problem.values(problem.start)), [1.0, 1.0]])
+    sol = solver(x0=x0, p=pval, lbx=np.concatenate([lo, [0.0, 0.0]]),
+                 ubx=np.concatenate([hi, [1e3, 1e3]]),
+                 lbg=np.concatenate([np.ravel(v) for v in lbg]),
+                 ubg=np.concatenate([np.ravel(v) for v in ubg]))
+    st = solver.stats()
+    it = st.get("iterations", {})
+    history = [{"iteration": i, "objective": float(o), "violation": float(v)}
+               for i, (o, v) in enumerate(zip(it.get("obj", []), it.get("inf_pr", [])))]
+    zs = np.asarray(sol["x"]).ravel()[:nz]
+    return NLPResult(
+        values=np.exp(zs), history=history,
+        stats={"return_status": st.get("return_status"), "success": bool(st.get("success")),
+               "iterations": int(st.get("iter_count", 0)), "windows": len(wins),
+               "window_s": width, "nlp_dt": dt, "constraints": int(g.numel()),
+               "objective": float(sol["f"]), "backend": compiled.backend,
+               "compile_s": compiled.compile_s, "wall_s": time.perf_counter() - clock},
+    )
+
+
+class _Progress(ca.Callback):
+    """IPOPT iteration callback forwarding the iteration count to a progress function."""
+
+    def __init__(self, fn, total, nx, ng):
+        ca.Callback.__init__(self)
+        self.fn, self.total, self.nx, self.ng, self.k = fn, total, nx, ng, 0
+        self.construct("tune_progress", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_sparsity_in(self, i):
+        n = ca.nlpsol_out(i)
+        if n in ("f",):
+            return ca.Sparsity.dense(1)
+        if n in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        self.k += 1
+        self.fn(self.k, self.total)
+        return [0]
