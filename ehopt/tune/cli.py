@@ -36,11 +36,12 @@ def add_parser(sub) -> None:
     p.add_argument("--objective", default="activity", help=" | ".join(OBJECTIVES))
     p.add_argument("--method", default="lmi", help=" | ".join(METHODS))
     p.add_argument("--vary", metavar="LIST", help="gains to tune, e.g. k1,c_e1=1:50,omega_e")
-    p.add_argument("--params", metavar="FILE", help="plant parameters, TOML with a [plant] table")
+    p.add_argument("--params", metavar="FILE|rig",
+                   help="plant (and rig) parameters: TOML with [plant] and [rig], or the preset rig")
     p.add_argument("--gains", metavar="FILE", help="start gains, TOML with a [gains] table")
     p.add_argument("--valve-bandwidth", type=float, metavar="HZ",
                    help="servo-valve bandwidth [Hz]: loop crossover <= half of it "
-                        "(default: none for an ideal valve)")
+                        "(default: the rig's valve; none for an ideal valve)")
     p.add_argument("--duration", type=float, metavar="S", help="simulated time per scenario [s]")
     p.add_argument("--max-iter", type=int, default=None, metavar="N", help="solver iterations")
     p.add_argument("--out", type=Path, metavar="DIR", help="write gains.toml, tuning.json, PNG")
@@ -62,14 +63,12 @@ def check_out_dir(path: Path | None) -> None:
 
 
 def _problem(args):
-    from ..cli import _controller_and_gains, _read_record
-    from ..params import PlantParams
+    from ..cli import _controller_and_gains
+    from ..rig import load_params
     from .formulation import METHODS, TuningProblem
 
     if args.method not in METHODS:
         raise InputError("--method", args.method, f"one of {', '.join(METHODS)}")
-    if args.params == "rig":
-        raise InputError("--params", "rig", "a TOML file (the rig preset is not on this branch yet)")
     for name in ("duration", "valve_bandwidth"):
         v = getattr(args, name)
         if v is not None and not (math.isfinite(v) and v > 0):
@@ -78,12 +77,12 @@ def _problem(args):
     if args.max_iter is not None and args.max_iter < 1:
         raise InputError("--max-iter", args.max_iter, "a whole number >= 1")
     controller, start = _controller_and_gains(args.controller, args.gains)
-    plant = _read_record(PlantParams, args.params, PlantParams())
+    params = load_params(args.params)
     wv = None if args.valve_bandwidth is None else 2 * math.pi * args.valve_bandwidth
     return TuningProblem.create(
         controller.name, scenarios=tuple(args.scenario or ("low-speed", "high-speed")),
-        bound=args.bound, objective=args.objective, vary=args.vary, start=start, plant=plant,
-        valve_bandwidth=wv, duration=args.duration,
+        bound=args.bound, objective=args.objective, vary=args.vary, start=start,
+        plant=params.plant, rig=params.rig, valve_bandwidth=wv, duration=args.duration,
     )
 
 

@@ -13,10 +13,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..closedloop import ClosedLoop, build_closed_loop
+from ..closedloop import build_closed_loop
 from ..errors import InputError
 from ..params import PlantParams
 from ..records import Record
+from ..rig.params import RigParams
 from ..scenarios import Scenario, load_scenario
 from ..simulate import Simulator
 
@@ -28,7 +29,6 @@ __all__ = [
     "TuningProblem",
     "ScenarioEval",
     "parse_vary",
-    "activity",
     "evaluate",
 ]
 
@@ -103,9 +103,9 @@ class TuningProblem:
         Fine simulation step [s] (the controller's recommended step by default).
     duration : float or None
         Simulated time [s] (the scenarios' own by default; tests use short horizons).
-    noisy_plant : bool
-        Whether the simulated plant has sensor noise (then the certified bound and the peak
-        bound include it); the ideal plant has none, and ``noise`` is only the H2 design model.
+    rig : RigParams
+        Rig effects of the simulated plant (valve, noise, sampling, ESO velocity; ideal by
+        default). :meth:`create` derives ``noise``, ``valve_bandwidth`` and ``omega_max`` from it.
     """
 
     controller: str
@@ -122,7 +122,12 @@ class TuningProblem:
     noise: NoiseModel = field(default_factory=NoiseModel)
     dt: float = 1e-4
     duration: float | None = None
-    noisy_plant: bool = False
+    rig: RigParams = field(default_factory=RigParams)
+
+    @property
+    def noisy_plant(self) -> bool:
+        """Whether the simulated plant has sensor noise (certified and peak bounds include it)."""
+        return self.rig.has_noise
 
     @classmethod
     def create(
@@ -155,7 +160,10 @@ class TuningProblem:
         scen = tuple(s if isinstance(s, Scenario) else load_scenario(s) for s in scenarios)
         start = ctrl.default_gains() if start is None else start
         decisions = parse_vary(vary, start)
+        rig0 = kwargs.get("rig") or RigParams()
         omega_max = kwargs.get("omega_max", cls.omega_max)
+        if rig0.sample_rate > 0:
+            omega_max = min(omega_max, 1.5 * rig0.sample_rate)
         decisions = tuple(
             Decision(d.name, d.lo, min(d.hi, omega_max)) if d.name == "omega_e" else d
             for d in decisions
@@ -165,6 +173,17 @@ class TuningProblem:
         if objective == "omega" and "omega_e" not in [d.name for d in decisions]:
             raise InputError("--vary", vary, "a list including omega_e for --objective omega")
         dt = kwargs.pop("dt", None) or ctrl.recommended_dt
+        rig = kwargs.get("rig") or RigParams()
+        if rig.has_noise:
+            fs = rig.sample_rate or 1.0 / dt
+            band = rig.noise_bandwidth or fs / 2
+            kwargs["noise"] = NoiseModel(sigma_y=rig.noise_position, sigma_p=rig.noise_pressure,
+                                         bandwidth=2 * math.pi * band)
+        if rig.valve_order > 0 and kwargs.get("valve_bandwidth") is None:
+            kwargs["valve_bandwidth"] = 2 * math.pi * rig.valve_bandwidth
+        if rig.sample_rate > 0:  # Euler-discretised ESO: stable for omega_e Ts < 2; keep 25 % off
+            kwargs["omega_max"] = min(kwargs.get("omega_max", cls.omega_max),
+                                      1.5 * rig.sample_rate)
         return cls(controller=controller, scenarios=scen, bound=float(bound), objective=objective,
                    vary=decisions, start=start, dt=dt, **kwargs)
 
@@ -229,13 +248,6 @@ def parse_vary(text: str | None, start: Record) -> tuple[Decision, ...]:
     return tuple(out)
 
 
-def activity(t: np.ndarray, u: np.ndarray) -> float:
-    """RMS of du/dt [V/s] from recorded samples (first differences)."""
-    if len(t) < 2:
-        return float("nan")
-    return float(np.sqrt(np.mean((np.diff(u) / np.diff(t)) ** 2)))
-
-
 @dataclass
 class ScenarioEval:
     """Fine-grid figures of one gain set on one scenario."""
@@ -259,23 +271,32 @@ class ScenarioEval:
 class Evaluator:
     """Compiled fine-step simulator of the problem's controller (one compile per structure)."""
 
-    def __init__(self, problem: TuningProblem, loop: ClosedLoop | None = None):
+    def __init__(self, problem: TuningProblem):
         self.problem = problem
-        self.loop = loop or build_closed_loop(problem.controller)
-        self.sim = Simulator(self.loop, dt=problem.dt)
+        rig = None if problem.rig.is_ideal else problem.rig
+        self.sim = Simulator(build_closed_loop(problem.controller) if rig is None
+                             else problem.controller, dt=problem.dt, rig=rig)
+        self.loop = self.sim.loop
         self.runs = 0
+
+    def pack(self, gains: Record, scenario: Scenario) -> np.ndarray:
+        """The simulator's parameter vector for ``gains`` on ``scenario``."""
+        if self.problem.rig.is_ideal:
+            return self.loop.pack(self.problem.plant, gains, scenario)
+        return self.loop.pack(self.problem.plant, gains, scenario, self.problem.rig)
 
     def __call__(self, gains: Record) -> list[ScenarioEval]:
         return [self.scenario(gains, s) for s in self.problem.scenarios]
 
     def scenario(self, gains: Record, scenario: Scenario) -> ScenarioEval:
         self.runs += 1
-        res = self.sim.run(self.problem.plant, gains, scenario, duration=self.problem.duration)
+        res = self.sim.run(self.problem.plant, gains, scenario, duration=self.problem.duration,
+                           **({} if self.problem.rig.is_ideal else {"rig": self.problem.rig}))
         p1, p2 = res["p1"], res["p2"]
         e3 = res["e3"] if "e3" in res.output_names else np.zeros(1)
         return ScenarioEval(
             scenario=scenario.name, status=res.status, message=res.message,
-            max_abs_error_m=res.metrics["max_abs_error_m"], activity=activity(res.t, res["u"]),
+            max_abs_error_m=res.metrics["max_abs_error_m"], activity=res.metrics["rms_du_dt"],
             max_abs_u=res.metrics["max_abs_u"],
             pressure_min=float(min(p1.min(), p2.min())), pressure_max=float(max(p1.max(), p2.max())),
             max_abs_e3=float(np.max(np.abs(e3))), result=res,

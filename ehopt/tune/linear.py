@@ -2,19 +2,23 @@
 
 The tuning routes need, at operating points taken from a simulation, the frozen-time linear model ::
 
-    dx' = A dx + B_f df + B_n n,     e1 = C_e dx,     u = C_u dx + D_n n
+    dx' = A dx + B_f df + B_n n,     e1 = dx_1,     u = C_u dx + D_n n
 
-of the closed loop (plant + controller states that are not adaptive weights), where ``df`` is a
-change of the rod force [N] and ``n = (n_y, n_p1, n_p2)`` the sensor noise on position [m] and the
-two chamber pressures [Pa]. The law is rebuilt here with the *measured* state ``x + n`` (the
-closed loop of :mod:`ehopt.closedloop` has no noise input), from the same controller class, so the
-noise channels are exact derivatives of the law the simulator runs. The open loop broken at the
-valve input (``u_applied`` fed from outside) gives the loop transfer ``H(s) = C_u (sI - A_ol)^-1
-B_u`` whose crossover is the loop bandwidth.
+of the closed loop, where ``df`` is a change of the rod force [N] and ``n = (n_y, n_p1, n_p2)`` the
+sensor noise on position [m] and the two chamber pressures [Pa]. It is assembled from the rig's
+own split loop (:func:`ehopt.rig.loop.build_sampled_loop`: ``plant`` with the spool states,
+``measure``, ``law``, ``control_dot``), so the law, the ESO-velocity option and the valve are
+exactly the ones the simulator runs. Approximations, stated in docs/tuning.md:
 
-Adaptive RBF weights (states named ``w_*``) are frozen at their operating values: their
-adaptation gains make them orders of magnitude slower than the loop (an approximation, stated in
-docs/tuning.md).
+* the sampled controller is taken as continuous (its Euler-discretised ESO as the continuous ESO),
+  and the zero-order hold as a delay of Ts/2 (first-order Pade, one extra state);
+* the adaptive RBF weights (states ``w_*``) are frozen at their operating values (their
+  adaptation is orders of magnitude slower than the loop);
+* saturations are inactive at the operating points.
+
+The open loop broken at the valve command, *without* the valve (the law assumes an ideal valve),
+gives ``H(s) = C_u (sI - A_ol)^-1 B_u`` whose crossover is the loop bandwidth that must stay below
+a fraction of the valve's.
 """
 
 from __future__ import annotations
@@ -24,109 +28,99 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..closedloop import ClosedLoop
-from ..controllers.base import ControlContext
-from ..params import PlantParams
-from ..plant import truth_rhs
-from ..scenarios import ScenarioSignals
+from ..rig.loop import build_sampled_loop
+from ..rig.params import RigParams
 
-__all__ = ["LinearModel", "OperatingPoint", "build_linear_model", "loop_gain"]
-
-NOISE_CHANNELS = ("y", "p1", "p2")
-"""Measured signals that carry sensor noise (rows of ``n``)."""
+__all__ = ["LinearModel", "OperatingPoint", "build_linear_model", "loop_gain", "crossover"]
 
 
 @dataclass(frozen=True)
 class OperatingPoint:
-    """Closed-loop state, reference derivatives and rod force at one time of a simulation."""
+    """Closed-loop state, time signals (reference derivatives, rod force, load) at one time."""
 
     t: float
     x: np.ndarray
-    reference: np.ndarray
-    force: float
+    signals: np.ndarray
 
 
 @dataclass(frozen=True)
 class LinearModel:
-    """Functions ``matrices(x, r, f, p) -> A, B_f, B_n, C_u, D_n, A_ol, B_u`` and their use.
+    """``matrices(xp, xc, s, p) -> A, B_f, B_n, C_u, D_n, A_ol, B_u, C_ol`` (kept states).
 
-    ``keep`` are the indices of the closed-loop states kept (adaptive weights dropped); the
-    matrices are over those states. ``p`` is the closed loop's parameter vector (``ClosedLoop.pack``).
+    ``x`` of an operating point is the simulator's state; :meth:`at` picks the plant (with spool)
+    and controller rows. ``p`` is the simulator's parameter vector (``loop.pack``).
     """
 
-    loop: ClosedLoop
+    loop: object
     keep: tuple[int, ...]
+    n_plant: int
+    n_control: int
     matrices: ca.Function
-    gains_slice: slice
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        return tuple(self.loop.state_names[i] for i in self.keep)
 
     def at(self, op: OperatingPoint, p: np.ndarray) -> dict:
         """Numeric matrices at an operating point (dict of ndarrays)."""
-        out = self.matrices(op.x, op.reference, op.force, p)
-        keys = ("A", "B_f", "B_n", "C_u", "D_n", "A_ol", "B_u")
+        xp = op.x[: self.n_plant]
+        xc = op.x[self.n_plant: self.n_plant + self.n_control]
+        out = self.matrices(xp, xc, op.signals, p)
+        keys = ("A", "B_f", "B_n", "C_u", "D_n", "A_ol", "B_u", "C_ol")
         return {k: np.asarray(v, dtype=float) for k, v in zip(keys, out)}
 
 
-def build_linear_model(loop: ClosedLoop) -> LinearModel:
-    """Rebuild ``loop``'s law on noisy measurements and differentiate it (see module docstring)."""
-    ctrl = loop.controller
-    sig = ScenarioSignals.build()
-    p_plant, plant = PlantParams.symbols("plant")
-    p_nom, nominal = PlantParams.symbols("nominal")
-    p_gain, gains = ctrl.gains_type.symbols("gains")
-    n_ref = len(sig.reference)
-    xp = ca.SX.sym("xp", 4)
-    noise = ca.SX.sym("n", len(NOISE_CHANNELS))
-    ref = ca.SX.sym("r", n_ref)
-    force = ca.SX.sym("f")
+def build_linear_model(controller, rig: RigParams | None = None) -> LinearModel:
+    """Linearise the (rig) loop of ``controller`` (name or instance); see the module docstring."""
+    rig = RigParams() if rig is None else rig
+    L = build_sampled_loop(controller, valve_order=rig.valve_order, velocity=rig.velocity)
+    fn = L.functions
+    npar = fn["plant"].size1_in(3)
+    n_p, n_k = L.n_plant, L.n_control
+    ns = fn["signals"].size1_out(0)
+    xp, xc = ca.SX.sym("xp", n_p), ca.SX.sym("xc", n_k)
+    s, p, noise = ca.SX.sym("s", ns), ca.SX.sym("p", npar), ca.SX.sym("n", 3)
+    force = s[ns - 2]
+    xm = fn["measure"](xp, noise, p)
+    u = fn["law"](xm, xc, s, p)
+    names = L.state_names[n_p: n_p + n_k]
+    keep_c = [i for i, nm in enumerate(names) if not nm.startswith("w_")]
+    xck = ca.vertcat(*[xc[i] for i in keep_c])
+    Ts = 1.0 / rig.sample_rate if rig.sample_rate > 0 else 0.0
+    if Ts > 0:  # ZOH ~ delay Ts/2 ~ first-order Pade: lag l' = (4/Ts)(u - l), u_valve = 2 l - u
+        lag = ca.SX.sym("zoh")
+        u_valve = 2 * lag - u
+        lag_dot = 4.0 / Ts * (u - lag)
+    else:
+        lag, u_valve, lag_dot = ca.SX(0, 1), u, ca.SX(0, 1)
+    f_plant = fn["plant"](xp, u_valve, force, p)
+    f_ctrl = fn["control_dot"](xm, xc, s, u, p)
+    x = ca.vertcat(xp, xck, lag)
+    f = ca.vertcat(f_plant, ca.vertcat(*[f_ctrl[i] for i in keep_c]), lag_dot)
+    # open loop at the command, ideal valve: the plant's first four states driven by u_ext
     u_ext = ca.SX.sym("u_ext")
-    xm = ca.SX.sym("xm", 4)  # the law needs a purely symbolic measured state
-    measured = ca.vertcat(xp[0] + noise[0], xp[1], xp[2] + noise[1], xp[3] + noise[2])
-    ctx = ControlContext(
-        t=sig.t,
-        x=xm,
-        nominal=nominal,
-        reference=[ref[k] for k in range(n_ref)],
-        u_applied=u_ext,
-        x_dot=ca.SX.sym("xdot_unused", 4),
-    )
-    law = ctrl.build(ctx, gains)
-    xc = law.state
-    x = ca.vertcat(xp, xc)
-    names = loop.state_names
-    keep = tuple(i for i, nm in enumerate(names) if not nm.startswith("w_"))
-    # closed loop (unsaturated: operating points are checked to be inside the valve limit)
-    u = ca.substitute(law.u, xm, measured)
-    xc_dot = ca.substitute(law.state_dot, xm, measured)
-    f_cl = ca.vertcat(truth_rhs(xp, u, force, plant), ca.substitute(xc_dot, u_ext, u))
-    f_ol = ca.vertcat(truth_rhs(xp, u_ext, force, plant), xc_dot)
-    xk = ca.vertcat(*[x[i] for i in keep])
-    fk = ca.vertcat(*[f_cl[i] for i in keep])
-    fo = ca.vertcat(*[f_ol[i] for i in keep])
-    p = ca.vertcat(p_plant, p_nom, p_gain, sig.p)
-    zero = ca.DM.zeros(noise.numel())
+    xp4 = xp[:4]
+    L0 = build_sampled_loop(controller, valve_order=0, velocity=rig.velocity)
+    f_ol_p = L0.functions["plant"](xp4, u_ext, force, p)
+    f_ol_c = fn["control_dot"](xm, xc, s, u_ext, p)
+    x_ol = ca.vertcat(xp4, xck)
+    f_ol = ca.vertcat(f_ol_p, ca.vertcat(*[f_ol_c[i] for i in keep_c]))
+    zero = ca.DM.zeros(3)
 
-    def j(expr, wrt):  # Jacobian at zero noise, the open loop at the closed loop's input
+    def j(expr, wrt):  # at zero noise; the open loop at the closed loop's command
         d = ca.substitute(ca.jacobian(expr, wrt), u_ext, u)
-        return ca.substitute(d, noise, zero)
+        d = ca.substitute(d, noise, zero)
+        return ca.substitute(d, lag, u) if Ts > 0 else d
 
-    outs = [j(fk, xk), j(fk, force), j(fk, noise), j(u, xk), j(u, noise), j(fo, xk), j(fo, u_ext)]
-    # the frozen weights keep their operating values: x is an input, only xk is differentiated
-    fn = ca.Function("linear_model", [x, ref, force, p], outs, ["x", "r", "f", "p"],
-                     ["A", "B_f", "B_n", "C_u", "D_n", "A_ol", "B_u"])
-    if fn.has_free():
-        raise ValueError(f"controller {ctrl.name!r}: linear model has free symbols {fn.free_sx()}")
-    start = p_plant.numel() + p_nom.numel()
-    return LinearModel(loop=loop, keep=keep, matrices=fn,
-                       gains_slice=slice(start, start + p_gain.numel()))
+    outs = [j(f, x), j(f, force), j(f, noise), j(u, x), j(u, noise), j(f_ol, x_ol),
+            j(f_ol, u_ext), j(u, x_ol)]
+    mats = ca.Function("linear_model", [xp, xc, s, p], outs, ["xp", "xc", "s", "p"],
+                       ["A", "B_f", "B_n", "C_u", "D_n", "A_ol", "B_u", "C_ol"])
+    if mats.has_free():
+        raise ValueError(f"linear model has free symbols {mats.free_sx()}")
+    keep = tuple(range(n_p)) + tuple(n_p + i for i in keep_c)
+    return LinearModel(loop=L, keep=keep, n_plant=n_p, n_control=n_k, matrices=mats)
 
 
 def loop_gain(m: dict, omegas: np.ndarray) -> np.ndarray:
-    """``|H(j w)|`` of the loop broken at the valve input, ``H = C_u (jw - A_ol)^-1 B_u``."""
-    A, B, C = m["A_ol"], m["B_u"], m["C_u"]
+    """``|H(j w)|`` of the loop broken at the valve command (ideal valve)."""
+    A, B, C = m["A_ol"], m["B_u"], m["C_ol"]
     n = A.shape[0]
     out = np.empty(len(omegas))
     for k, w in enumerate(omegas):
@@ -144,6 +138,5 @@ def crossover(m: dict, lo: float = 1.0, hi: float = 1e5, n: int = 400) -> float:
     k = above[-1]
     if k == len(w) - 1:
         return hi
-    # log-linear interpolation between the last point above 1 and the next
     a, b = np.log(g[k]), np.log(g[k + 1])
     return float(np.exp(np.log(w[k]) + (np.log(w[k + 1]) - np.log(w[k])) * a / (a - b)))

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import cvxpy as cp
@@ -42,40 +43,49 @@ def _sym(n):
 
 
 class _PeakSDP:
-    """min c Q c' subject to the invariance LMIs, with A_i, B_i, alpha as parameters (DPP)."""
+    """min max_i c_i Q_i c_i' subject to each point's invariance LMI (parameters: A_i, B_i,
+    c_i' c_i, alpha; DPP). One ellipsoid per frozen-time model: their common Lyapunov function
+    would be a robust claim that the frozen-time approximation does not support anyway."""
 
     def __init__(self, n: int, m: int, count: int):
         self.A = [cp.Parameter((n, n)) for _ in range(count)]
         self.B = [cp.Parameter((n, m)) for _ in range(count)]
+        self.CC = [cp.Parameter((n, n)) for _ in range(count)]
         self.alpha = cp.Parameter(nonneg=True)
-        self.Q = _sym(n)
+        self.Q = [_sym(n) for _ in range(count)]
         self.M = [cp.Variable(m, nonneg=True) for _ in range(count)]
-        cons = [self.Q >> _EPS * np.eye(n)]
-        for A, B, M in zip(self.A, self.B, self.M):
-            lmi = cp.bmat([[A @ self.Q + self.Q @ A.T + self.alpha * self.Q, B],
-                           [B.T, -cp.diag(M)]])
-            cons += [0.5 * (lmi + lmi.T) << 0, cp.sum(M) <= self.alpha]
-        self.prob = cp.Problem(cp.Minimize(self.Q[0, 0]), cons)
+        self.t = cp.Variable()
+        cons = []
+        for A, B, CC, Q, M in zip(self.A, self.B, self.CC, self.Q, self.M):
+            lmi = cp.bmat([[A @ Q + Q @ A.T + self.alpha * Q, B], [B.T, -cp.diag(M)]])
+            cons += [Q >> _EPS * np.eye(n), 0.5 * (lmi + lmi.T) << 0,
+                     cp.sum(M) <= self.alpha, cp.sum(cp.multiply(CC, Q)) <= self.t]
+        self.prob = cp.Problem(cp.Minimize(self.t), cons)
 
     def solve(self, models: Models, alpha: float):
         for P, v in zip(self.A, models.A):
             P.value = v
         for P, v in zip(self.B, models.B_pk):
             P.value = v
+        for P, c in zip(self.CC, models.c_pk):
+            P.value = c.T @ c
         self.alpha.value = alpha
         try:
-            self.prob.solve(**_SOLVER)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                self.prob.solve(**_SOLVER)
         except cp.error.SolverError:
             return math.inf, None
         if self.prob.status not in ("optimal", "optimal_inaccurate"):
             return math.inf, None
-        return float(self.Q.value[0, 0]), (self.Q.value.copy(), [M.value.copy() for M in self.M])
+        return float(self.t.value), ([Q.value.copy() for Q in self.Q],
+                                     [M.value.copy() for M in self.M])
 
 
-def peak_bound(sdp: _PeakSDP, models: Models, e1_scale: float, alpha_hint: float | None = None):
-    """Smallest certified-for-the-model peak |e1| [m] over a line search on alpha.
+def peak_bound(sdp: _PeakSDP, models: Models, alpha_hint: float | None = None):
+    """Smallest peak |e1| bound [m] of the frozen-time models, over a line search on alpha.
 
-    Returns ``(bound, alpha, Q, M)``; bound is inf when no alpha gives a feasible LMI.
+    Returns ``(bound, alpha, Qs, Ms)``; bound is inf when no alpha gives feasible LMIs.
     """
     decay = min(-np.linalg.eigvals(A).real.max() for A in models.A)
     if decay <= 0:
@@ -85,14 +95,28 @@ def peak_bound(sdp: _PeakSDP, models: Models, e1_scale: float, alpha_hint: float
     else:
         grid = np.clip(alpha_hint * np.geomspace(0.6, 1.6, 3), 1e-6 * decay, 1.9 * decay)
     best = (math.inf, None, None)
+    tried = {}
     for a in grid:
         v, sol = sdp.solve(models, float(a))
+        tried[float(a)] = v
         if v < best[0]:
             best = (v, float(a), sol)
+    if alpha_hint is None and best[1] is not None:  # golden section in log(alpha) around the best
+        k = int(np.argmin([tried[float(a)] for a in grid]))
+        lo, hi = math.log(grid[max(k - 1, 0)]), math.log(grid[min(k + 1, len(grid) - 1)])
+        g = (math.sqrt(5) - 1) / 2
+        for _ in range(5):
+            c, d = hi - g * (hi - lo), lo + g * (hi - lo)
+            vc, sc = sdp.solve(models, math.exp(c))
+            vd, sd = sdp.solve(models, math.exp(d))
+            for v, a, sol in ((vc, math.exp(c), sc), (vd, math.exp(d), sd)):
+                if v < best[0]:
+                    best = (v, a, sol)
+            lo, hi = (lo, d) if vc < vd else (c, hi)
     v, a, sol = best
     if sol is None:
         return math.inf, None, None, None
-    return e1_scale * math.sqrt(max(v, 0.0)) + models.dc_part, a, sol[0], sol[1]
+    return math.sqrt(max(v, 0.0)) + models.dc_part, a, sol[0], sol[1]
 
 
 def h2_bound(models: Models):
@@ -160,7 +184,6 @@ def solve_lmi(problem, modelset, cert_fn, *, target: float, max_iter: int = 25,
     m0 = modelset(problem.start)
     n, mpk = m0.A[0].shape[0], m0.B_pk[0].shape[1]
     peak_sdp = _PeakSDP(n, mpk, len(m0.A))
-    e1s = modelset.e1_scale
     gain_sdp = _GainSDP(n, mpk, len(m0.A), len(names), problem.objective,
                         names.index("omega_e") if "omega_e" in names else 0)
     wl = problem.loop_bandwidth_max
@@ -169,7 +192,7 @@ def solve_lmi(problem, modelset, cert_fn, *, target: float, max_iter: int = 25,
     def analyse(z, hint=None) -> _Point:
         gains = problem.gains(np.exp(z))
         mods = modelset(gains)
-        pk, a, Q, M = peak_bound(peak_sdp, mods, e1s, hint)
+        pk, a, Q, M = peak_bound(peak_sdp, mods, hint)
         h2, X = h2_bound(mods)
         solves[0] += 7 if hint is None else 3
         return _Point(z, mods, pk, a, Q, M, h2, X, cert_fn(gains))
@@ -201,7 +224,7 @@ def solve_lmi(problem, modelset, cert_fn, *, target: float, max_iter: int = 25,
     for it in range(1, max_iter + 1):
         if pt.Q is None or pt.X is None:
             break
-        step = _gain_step(gain_sdp, problem, modelset, pt, rho, lo, hi, target, cert_fn, wl, e1s,
+        step = _gain_step(gain_sdp, problem, modelset, pt, rho, lo, hi, target, cert_fn, wl,
                           ref_h2)
         solves[0] += 1
         if step is None:
@@ -233,40 +256,44 @@ def _record(it, pt, obj, viol):
 class _GainSDP:
     """The convexified gain-step as a parametrised (DPP) problem: compiled once, solved often.
 
-    Variables: the log-gain step d, dQ, the multipliers and three slacks (model peak, certified
-    bound, loop gain). ``vec(dA_i Q)`` and ``vec(dB_i)`` are ``G_i d`` and ``H_i d`` with the
-    finite-difference sensitivities in G_i, H_i.
+    Variables: the log-gain step d, one dQ_i per point (in the coordinates where the P-step's
+    Q_i is the identity), the multipliers and three slacks (model peak, certified bound, loop
+    gain). ``vec(dA_i)`` and ``vec(dB_i)`` are ``G_i d`` and ``H_i d`` with the finite-difference
+    sensitivities in G_i, H_i.
     """
 
     def __init__(self, n: int, m: int, count: int, nz: int, objective: str, omega_index: int):
         P = cp.Parameter
-        self.AQ = [P((n, n)) for _ in range(count)]
         self.A = [P((n, n)) for _ in range(count)]
         self.G = [P((n * n, nz)) for _ in range(count)]
         self.B = [P((n, m)) for _ in range(count)]
         self.H = [P((n * m, nz)) for _ in range(count)]
-        self.aQ, self.alpha = P((n, n)), P(nonneg=True)
-        self.q00, self.peak_max, self.ll = P(), P(nonneg=True), P((n, n))
+        self.CC = [P((n, n)) for _ in range(count)]
+        self.q = P(count)
+        self.alpha, self.peak_max = P(nonneg=True), P(nonneg=True)
         self.grad, self.rho = P(nz), P(nonneg=True)
         self.zlo, self.zhi = P(nz), P(nz)
         self.cert, self.dcert = P(), P(nz)
         self.loop, self.dloop = P(), P(nz)
-        d, self.dQ = cp.Variable(nz), _sym(n)
+        d = cp.Variable(nz)
         s = cp.Variable(3, nonneg=True)
+        t = cp.Variable()
         cons = [cp.abs(d) <= self.rho, d >= self.zlo, d <= self.zhi]
+        eye = np.eye(n)
         for i in range(count):
-            dAQ = cp.reshape(self.G[i] @ d, (n, n), order="F")
+            dQ = _sym(n)
+            dA = cp.reshape(self.G[i] @ d, (n, n), order="F")
             Bn = self.B[i] + cp.reshape(self.H[i] @ d, (n, m), order="F")
-            top = self.AQ[i] + self.A[i] @ self.dQ + dAQ
+            top = self.A[i] + self.A[i] @ dQ + dA  # (A + dA)(I + dQ), the dA dQ term dropped
             M = cp.Variable(m, nonneg=True)
-            lmi = cp.bmat([[top + top.T + self.aQ + self.alpha * self.dQ, Bn],
-                           [Bn.T, -cp.diag(M)]])
-            cons += [0.5 * (lmi + lmi.T) << 0, cp.sum(M) <= self.alpha]
-        peak = self.q00 + cp.sum(cp.multiply(self.ll, self.dQ))
-        cons += [peak <= self.peak_max * (1 + s[0]), self.cert + self.dcert @ d <= s[1],
+            lmi = cp.bmat([[top + top.T + self.alpha * (eye + dQ), Bn], [Bn.T, -cp.diag(M)]])
+            cons += [eye + dQ >> _EPS * eye, 0.5 * (lmi + lmi.T) << 0,
+                     cp.sum(M) <= self.alpha,
+                     self.q[i] + cp.sum(cp.multiply(self.CC[i], dQ)) <= t]
+        cons += [t <= self.peak_max * (1 + s[0]), self.cert + self.dcert @ d <= s[1],
                  self.loop + self.dloop @ d <= s[2]]
         if objective == "error":
-            obj = peak / self.peak_max
+            obj = t / self.peak_max
         elif objective == "omega":
             obj = d[omega_index]
         else:
@@ -283,7 +310,9 @@ class _GainSDP:
             else:
                 target.value = v
         try:
-            self.prob.solve(**_SOLVER)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                self.prob.solve(**_SOLVER)
         except cp.error.SolverError:
             return None
         if self.prob.status not in ("optimal", "optimal_inaccurate") or self.d.value is None:
@@ -291,13 +320,11 @@ class _GainSDP:
         return np.asarray(self.d.value)
 
 
-def _gain_step(sdp: _GainSDP, problem, modelset, pt, rho, lo, hi, target, cert_fn, wl, e1s,
-               ref_h2):
+def _gain_step(sdp: _GainSDP, problem, modelset, pt, rho, lo, hi, target, cert_fn, wl, ref_h2):
     """One convexified step (see the module docstring); None if the SDP fails."""
     nz = len(pt.z)
     h = 1e-5
     base = pt.models
-    Q = pt.Q
     diffs, dcert, dloop, dh2 = [], np.zeros(nz), np.zeros(nz), np.zeros(nz)
     for j in range(nz):
         zj = pt.z.copy()
@@ -310,23 +337,24 @@ def _gain_step(sdp: _GainSDP, problem, modelset, pt, rho, lo, hi, target, cert_f
         if wl is not None:
             dloop[j] = (math.log(max(mj.loop_peak, 1e-300))
                         - math.log(max(base.loop_peak, 1e-300))) / h
-    # coordinates in which Q is the identity (Q = L L'): the step is then well conditioned
-    L = np.linalg.cholesky(0.5 * (Q + Q.T))
-    Li = np.linalg.inv(L)
-
-    def tr(A):
-        return Li @ A @ L
-
-    G = [np.column_stack([(tr((diffs[j].A[i] - A) / h)).ravel(order="F") for j in range(nz)])
-         for i, A in enumerate(base.A)]
-    H = [np.column_stack([(Li @ (diffs[j].B_pk[i] - B) / h).ravel(order="F") for j in range(nz)])
-         for i, B in enumerate(base.B_pk)]
+    # per point, coordinates in which Q_i is the identity (Q_i = L L')
+    As, Gs, Bs, Hs, CCs, qs = [], [], [], [], [], []
+    for i, (A, B, c, Q) in enumerate(zip(base.A, base.B_pk, base.c_pk, pt.Q)):
+        L = np.linalg.cholesky(0.5 * (Q + Q.T))
+        Li = np.linalg.inv(L)
+        As.append(Li @ A @ L)
+        Gs.append(np.column_stack([(Li @ (diffs[j].A[i] - A) @ L / h).ravel(order="F")
+                                   for j in range(nz)]))
+        Bs.append(Li @ B)
+        Hs.append(np.column_stack([(Li @ (diffs[j].B_pk[i] - B) / h).ravel(order="F")
+                                   for j in range(nz)]))
+        cl = c @ L
+        CCs.append(cl.T @ cl)
+        qs.append(float((cl @ cl.T).item()))
     loop = math.log(max(base.loop_peak, 1e-300)) if wl is not None else -1.0
-    n = Q.shape[0]
     return sdp.solve(
-        AQ=[tr(A) for A in base.A], A=[tr(A) for A in base.A], G=G,
-        B=[Li @ B for B in base.B_pk], H=H, aQ=pt.alpha * np.eye(n), ll=np.outer(L[0], L[0]),
-        alpha=pt.alpha, q00=Q[0, 0], peak_max=max((target - base.dc_part) / e1s, 1e-30) ** 2,
+        A=As, G=Gs, B=Bs, H=Hs, CC=CCs, q=np.array(qs), alpha=pt.alpha,
+        peak_max=max(target - base.dc_part, 1e-30) ** 2,
         grad=dh2 / ref_h2, rho=rho, zlo=lo - pt.z, zhi=hi - pt.z,
         cert=pt.cert / problem.bound - 1, dcert=dcert / problem.bound,
         loop=loop, dloop=dloop,

@@ -24,7 +24,6 @@ import numpy as np
 from scipy.linalg import matrix_balance
 
 from ..observer import load_rate_bound
-from ..scenarios import ScenarioSignals
 from .linear import LinearModel, OperatingPoint, build_linear_model, loop_gain
 
 __all__ = ["operating_points", "ModelSet", "Models"]
@@ -34,21 +33,48 @@ TIME_SCALE = 1e3
 ZETA = 0.7
 
 
-def operating_points(problem, evals, per_scenario: int = 1) -> list[tuple[int, OperatingPoint]]:
+def operating_points(problem, evals, lm: LinearModel,
+                     per_scenario: int = 1) -> list[tuple[int, OperatingPoint]]:
     """``per_scenario`` evenly spaced times (after the soft start) plus the worst-error time."""
-    ref, _ = ScenarioSignals.build().functions()
+    signals = lm.loop.functions["signals"]
+    vf = problem.plant.friction_velocity
     out = []
     for k, (scen, ev) in enumerate(zip(problem.scenarios, evals)):
         res = ev.result
         n = len(res.t)
-        idx = set(np.linspace(n // 10, n - 1, per_scenario).astype(int).tolist())
-        idx.add(int(np.argmax(np.abs(res["error"]))))
-        sv = scen.to_vector()
+        # away from velocity reversals: there the friction shape tanh(v/v_f) has a slope of
+        # A_f/v_f and a frozen-time linearisation says nothing about the loop passing through
+        moving = np.nonzero(np.abs(res["v"]) > 10 * vf)[0]
+        moving = moving[moving >= n // 10] if np.any(moving >= n // 10) else np.arange(n)
+        idx = set(moving[np.linspace(0, len(moving) - 1, per_scenario).astype(int)].tolist())
+        worst = int(np.argmax(np.abs(res["error"])))
+        idx.add(int(moving[np.argmin(np.abs(moving - worst))]))
+        pv = lm.loop.pack(problem.plant, problem.start, scen, problem.rig)
         for i in sorted(idx):
             t = float(res.t[i])
-            r = np.asarray(ref(t, sv)).ravel()
-            force = float(scen.load_sign * res["load"][i])
-            out.append((k, OperatingPoint(t=t, x=res.states[i].copy(), reference=r, force=force)))
+            s = np.asarray(signals(t, pv)).ravel()
+            out.append((k, OperatingPoint(t=t, x=res.states[i].copy(), signals=s)))
+    return out
+
+
+def _drop_common_mode(m: dict) -> dict:
+    """Replace (p1, p2) by p_L = p1 - p2 and freeze the common mode p1 + p2.
+
+    The common-mode pressure is unobservable in e1 and in u to first order (the law uses
+    x3 = A p_L) and decays only through the valve's pressure sensitivity (about 0.5 1/s on the
+    rig), which makes the invariant-ellipsoid LMI ill-posed without changing the bound on e1.
+    With x = S z, z = (..., p_L, p_S, ...): A_z = S^-1 A S, and p_S's row and column are dropped.
+    """
+    n = m["A"].shape[0]
+    S = np.eye(n)
+    S[2:4, 2:4] = [[0.5, 0.5], [-0.5, 0.5]]  # p1 = (p_L + p_S)/2, p2 = (p_S - p_L)/2
+    Si = np.linalg.inv(S)
+    keep = [i for i in range(n) if i != 3]
+    out = dict(m)
+    out["A"] = (Si @ m["A"] @ S)[np.ix_(keep, keep)]
+    for key in ("B_f", "B_n"):
+        out[key] = (Si @ m[key])[keep]
+    out["C_u"] = (m["C_u"] @ S)[:, keep]
     return out
 
 
@@ -58,6 +84,7 @@ class Models:
 
     A: list
     B_pk: list
+    c_pk: list
     A_h2: list
     B_h2: np.ndarray
     C_h2: list
@@ -69,11 +96,10 @@ class Models:
 class ModelSet:
     """Linear models of a problem at fixed operating points, evaluated at any gains."""
 
-    def __init__(self, problem, loop, evals, lm: LinearModel | None = None):
+    def __init__(self, problem, evals, lm: LinearModel | None = None):
         self.problem = problem
-        self.loop = loop
-        self.lm = lm or build_linear_model(loop)
-        self.ops = operating_points(problem, evals)
+        self.lm = lm or build_linear_model(problem.controller, problem.rig)
+        self.ops = operating_points(problem, evals, self.lm)
         P, noise = problem.plant, problem.noise
         self.fdot_max = [P.mass * load_rate_bound(s, P.mass) for s in problem.scenarios]
         self.f_max = [abs(s.load_step) + abs(s.load_sine) for s in problem.scenarios]
@@ -81,14 +107,15 @@ class ModelSet:
         wl = problem.loop_bandwidth_max
         self.omegas = None if wl is None else wl * np.geomspace(1, 30, 8)
         self._T = None
+        self._L = []
 
     def _raw(self, gains, k, op):
-        p = self.loop.pack(self.problem.plant, gains, self.problem.scenarios[k])
-        return self.lm.at(op, p)
+        pb = self.problem
+        return self.lm.at(op, self.lm.loop.pack(pb.plant, gains, pb.scenarios[k], pb.rig))
 
     def __call__(self, gains) -> Models:
         noise = self.problem.noise
-        raws = [(k, self._raw(gains, k, op)) for k, op in self.ops]
+        raws = [(k, _drop_common_mode(self._raw(gains, k, op))) for k, op in self.ops]
         if self._T is None:  # one similarity for all points and all gains of this run
             _, T = matrix_balance(raws[0][1]["A"], permute=False, separate=True)
             self._T = T[0] if isinstance(T, tuple) else T
@@ -98,7 +125,7 @@ class ModelSet:
         nn = len(self.n_max)
         wn = noise.bandwidth / s
         g = math.sqrt(4 * ZETA * wn**3)  # unit-variance filter output
-        A_l, Bpk_l, Ah_l, Ch_l = [], [], [], []
+        A_l, Bpk_l, Ah_l, Ch_l, c_l = [], [], [], [], []
         dc, peak, stable = 0.0, 0.0, True
         for k, m in raws:
             A = (m["A"] * T[None, :]) / T[:, None]  # x = T xi
@@ -122,18 +149,33 @@ class ModelSet:
             Ah[n + nn:, n + nn:] = -2 * ZETA * wn * np.eye(nn)
             # du/dt in V per scaled time unit: C_u x' + D_n n'
             Ch = np.hstack([Cu @ As, Cu @ (Bn * sig[None, :]) / s, m["D_n"] * sig[None, :]])
-            A_l.append(As)
-            Bpk_l.append(Bpk)
+            # per-point coordinates in which the peak system's Gramian is the identity (fixed at
+            # the first gains of the run): the ellipsoid is then round and the SDP well posed
+            i = len(A_l)
+            if len(self._L) <= i:
+                self._L.append(_gramian_root(As, Bpk))
+            Lg = self._L[i]
+            Lgi = np.linalg.inv(Lg)
+            A_l.append(Lgi @ As @ Lg)
+            Bpk_l.append(Lgi @ Bpk)
+            c_l.append(T[0] * Lg[0][None, :])  # e1 [m] = T_0 xi_0
             Ah_l.append(Ah)
             Ch_l.append(Ch)
             if self.omegas is not None:
                 peak = max(peak, float(loop_gain(m, self.omegas).max()))
         Bh = np.zeros((n + 2 * nn, nn))
         Bh[n + nn:, :] = g * np.eye(nn)
-        return Models(A=A_l, B_pk=Bpk_l, A_h2=Ah_l, B_h2=Bh, C_h2=Ch_l, dc_part=dc,
+        return Models(A=A_l, B_pk=Bpk_l, c_pk=c_l, A_h2=Ah_l, B_h2=Bh, C_h2=Ch_l, dc_part=dc,
                       loop_peak=peak, stable=stable)
 
-    @property
-    def e1_scale(self) -> float:
-        """e1 = T[0] xi_1 [m per balanced unit]."""
-        return float(self._T[0])
+
+
+def _gramian_root(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """Cholesky factor of the controllability Gramian (regularised), or I if A is unstable."""
+    from scipy.linalg import solve_continuous_lyapunov
+
+    if np.linalg.eigvals(A).real.max() >= 0:
+        return np.eye(A.shape[0])
+    X = solve_continuous_lyapunov(A, -B @ B.T)
+    X = 0.5 * (X + X.T) + 1e-9 * np.trace(X) * np.eye(A.shape[0])
+    return np.linalg.cholesky(X)

@@ -68,9 +68,40 @@ def _s1_radius(mu, eta1, K1, rhs, iters: int = 40):
     return r
 
 
-def solve_nlp(problem, loop, evals, *, width: float = 0.5, count: int = 2,
+def _rollout(problem, ev, dt: float, out_dt: float, n_samples: int):
+    """``roll(x0, t0, noise_columns, p) -> X, Y`` over ``n_samples`` outputs, and the noise.
+
+    The simulator's own chunk construction: the continuous loop's for the ideal plant, the
+    sampled loop's (ZOH, spool, noise as an input) for a rig; noise columns are the run's seeded
+    sequence, sliced at the window.
+    """
+    if problem.rig.is_ideal:
+        sim = Simulator(ev.loop, dt=dt, output_dt=out_dt, chunk=n_samples, backend="vm")
+        chunk = sim._chunk_function()  # noqa: SLF001 - the simulator's own step construction
+
+        def roll(x0, t0, k0, p):
+            T = t0 + ca.DM(out_dt * np.arange(n_samples)).T
+            return chunk(x0, T, dt, p)
+        return roll, None
+    from ..integrators import get_method
+    from ..rig.noise import noise_sequence
+    from ..rig.sampled import SampledChunks
+
+    sc = SampledChunks(ev.loop.controller, problem.rig, get_method("rk4"), dt,
+                       max(1, round(out_dt / dt)), n_samples, "vm")
+    chunk = sc._chunk_function()  # noqa: SLF001
+    m = sc.samples_per_chunk
+    dur = problem.duration or max(s.duration for s in problem.scenarios)
+    noise = noise_sequence(problem.rig, int(math.ceil(dur / sc.period)) + m + 2, sc.period).T
+
+    def roll(x0, t0, k0, p):
+        return chunk(x0, t0, noise[:, k0:k0 + m], dt, p)
+    return roll, sc.period
+
+
+def solve_nlp(problem, ev, evals, *, width: float = 0.5, count: int = 2,
               dt: float | None = None, max_iter: int = 40, target: float | None = None,
-              progress=None, backend: str = "auto") -> NLPResult:
+              progress=None, backend: str = "auto", lm=None) -> NLPResult:
     """Solve the tuning NLP from ``problem.start`` (see the module docstring).
 
     The NLP is one Function ``F(x, p) -> (f, g)`` whose numeric data (window states and times,
@@ -82,16 +113,17 @@ def solve_nlp(problem, loop, evals, *, width: float = 0.5, count: int = 2,
     target = problem.bound if target is None else target
     names = problem.names
     nz = len(names)
-    dt = dt or 2 * problem.dt
+    loop = ev.loop
+    rig = problem.rig
+    if dt is None:  # one RK4 step per controller sample on a rig, twice the fine step otherwise
+        dt = 1.0 / rig.sample_rate if rig.sample_rate > 0 else 2 * problem.dt
     out_dt = float(evals[0].result.t[1] - evals[0].result.t[0])
     wins = windows(evals, width, count)
     wins += [wins[-1]] * (count * len(evals) - len(wins))  # fixed structure
     n_samples = max(1, int(round(width / out_dt)))
-    sim = Simulator(loop, dt=dt, output_dt=out_dt, chunk=n_samples, backend="vm")
-    chunk = sim._chunk_function()  # noqa: SLF001 - the simulator's own step construction
+    roll, period = _rollout(problem, ev, dt, out_dt, n_samples)
     oi = {n: i for i, n in enumerate(loop.output_names)}
     si = {n: i for i, n in enumerate(loop.state_names)}
-    nx, npk = loop.n_states, loop.rhs.size1_in(2)
     ga, ng = 2 * len(P.names()), len(problem.start.names())
 
     z, E3, tau = ca.MX.sym("z", nz), ca.MX.sym("E3"), ca.MX.sym("tau")
@@ -117,15 +149,16 @@ def solve_nlp(problem, loop, evals, *, width: float = 0.5, count: int = 2,
     cons, lbg, ubg, act_terms = [], [], [], []
     err_ub = 0.0 if problem.objective == "error" else target / problem.bound
     span = P.supply_pressure - P.return_pressure
-    for w, (k, a, b) in enumerate(wins):
-        pw = par(f"p{w}", loop.pack(P, problem.start, problem.scenarios[k]))
+    for w, (k, a, _b) in enumerate(wins):
+        pw = par(f"p{w}", ev.pack(problem.start, problem.scenarios[k]))
         p = ca.vertcat(pw[:ga], gains_mx, pw[ga + ng:])
         res = evals[k].result
-        a = min(a, len(res.t) - 1 - n_samples) if len(res.t) > n_samples else 0
+        a = max(0, min(a, len(res.t) - 1 - n_samples))
         x0 = par(f"x{w}", res.states[a])
         t0 = par(f"t{w}", res.t[a])
-        T = t0 + ca.DM(out_dt * np.arange(n_samples)).T
-        X, Y = chunk(x0, T, dt, p)
+        k0 = 0 if period is None else int(round(res.t[a] / period))
+        X, Y = roll(x0, t0, k0, p)
+        X, Y = X[:, :n_samples], Y[:, :n_samples]
         e, u = Y[oi["error"], :], Y[oi["u"], :]
         shift = tau if problem.objective == "error" else 0
         cons += [ca.vec(e) * inv_bound - shift, -ca.vec(e) * inv_bound - shift]
@@ -165,15 +198,17 @@ def solve_nlp(problem, loop, evals, *, width: float = 0.5, count: int = 2,
     # loop bandwidth: |H(jw)|^2 <= 1 above the admissible crossover
     wl = problem.loop_bandwidth_max
     if wl is not None:
-        lm = build_linear_model(loop)
-        ops = operating_points(problem, evals, per_scenario=1)[:2]
+        lm = lm or build_linear_model(problem.controller, rig)
+        ops = operating_points(problem, evals, lm, per_scenario=1)[:2]
         wpar = par("w_limit", wl)
         for j, (k, op) in enumerate(ops):
-            pw = par(f"op_p{j}", loop.pack(P, problem.start, problem.scenarios[k]))
+            pw = par(f"op_p{j}", lm.loop.pack(P, problem.start, problem.scenarios[k], rig))
             p = ca.vertcat(pw[:ga], gains_mx, pw[ga + ng:])
-            mats = lm.matrices(par(f"op_x{j}", op.x), par(f"op_r{j}", op.reference),
-                               par(f"op_f{j}", op.force), p)
-            A, B, C = mats[5], mats[6], mats[3]
+            xp = op.x[:lm.n_plant]
+            xc = op.x[lm.n_plant:lm.n_plant + lm.n_control]
+            mats = lm.matrices(par(f"op_xp{j}", xp), par(f"op_xc{j}", xc),
+                               par(f"op_s{j}", op.signals), p)
+            A, B, C = mats[5], mats[6], mats[7]
             n = A.shape[0]
             for w in np.geomspace(1, 30, 6):
                 I = wpar * w * ca.MX.eye(n)

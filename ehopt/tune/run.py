@@ -100,12 +100,11 @@ class TuningOutcome:
         }
 
 
-def loop_bandwidth(problem: TuningProblem, loop, gains, evals) -> float:
+def loop_bandwidth(problem: TuningProblem, lm, gains, evals) -> float:
     """Largest loop crossover [rad/s] over the operating points of ``evals``."""
-    lm = build_linear_model(loop)
     out = 0.0
-    for k, op in operating_points(problem, evals, per_scenario=1):
-        p = loop.pack(problem.plant, gains, problem.scenarios[k])
+    for k, op in operating_points(problem, evals, lm, per_scenario=1):
+        p = lm.loop.pack(problem.plant, gains, problem.scenarios[k], problem.rig)
         out = max(out, crossover(lm.at(op, p)))
     return out
 
@@ -130,7 +129,8 @@ def tune(problem: TuningProblem, method: str = "lmi", *, outer: int = 3, progres
     noise = problem.noise if problem.noisy_plant else None
     before = ev(problem.start)
     cert_before = certify(problem, problem.start, before, noise)
-    bw_before = loop_bandwidth(problem, ev.loop, problem.start, before)
+    lm = build_linear_model(problem.controller, problem.rig)
+    bw_before = loop_bandwidth(problem, lm, problem.start, before)
     target = problem.bound
     current, cur_evals = problem, before
     history, outers, solver_stats = [], [], {"method": method}
@@ -140,19 +140,19 @@ def tune(problem: TuningProblem, method: str = "lmi", *, outer: int = 3, progres
         if method == "nlp":
             from .nlp import solve_nlp
 
-            res = solve_nlp(current, ev.loop, cur_evals, target=target, progress=progress,
+            res = solve_nlp(current, ev, cur_evals, target=target, progress=progress, lm=lm,
                             **opts)
         else:
             from .lmi import solve_lmi
 
-            ms = ModelSet(current, ev.loop, cur_evals)
+            ms = ModelSet(current, cur_evals, lm)
             res = solve_lmi(current, ms, _cert_predictor(current, cur_evals),
                             target=_lmi_target(current, ms, cur_evals, target),
                             progress=progress, **opts)
         gains = current.gains(current.clip(res.values))
         after = ev(gains)
         cert_after = certify(problem, gains, after, noise)
-        bw = loop_bandwidth(problem, ev.loop, gains, after)
+        bw = loop_bandwidth(problem, lm, gains, after)
         viol = violations(problem, after, {"loop_bandwidth": bw,
                                            "certified_bound": worst(cert_after)})
         history += [{**h, "outer": k} for h in res.history]
@@ -190,7 +190,7 @@ def _lmi_target(problem, ms: ModelSet, evals, target: float) -> float:
 
     m = ms(problem.start)
     sdp = _PeakSDP(m.A[0].shape[0], m.B_pk[0].shape[1], len(m.A))
-    pk = peak_bound(sdp, m, ms.e1_scale)[0]
+    pk = peak_bound(sdp, m)[0]
     sim = max(e.max_abs_error_m for e in evals)
     if not np.isfinite(pk) or sim <= 0:
         return target

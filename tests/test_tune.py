@@ -1,0 +1,200 @@
+"""ehopt tune: formulation, derivations (AD against finite differences), LMI bounds, CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from ehopt import PlantParams, load_scenario
+from ehopt.cli import main
+from ehopt.controllers import CorrectedGains
+from ehopt.errors import InputError
+from ehopt.rig import RigParams
+from ehopt.tune import TuningProblem
+from ehopt.tune.certify import ESO_POSITION_NOISE_L1, predicted_bound, s1_radius
+from ehopt.tune.formulation import parse_vary
+from ehopt.tune.linear import OperatingPoint, build_linear_model, crossover, loop_gain
+from ehopt.tune.nlp import _s1_radius
+
+CTRL = "rbfsmeso-corrected"
+
+
+# -- formulation -------------------------------------------------------------------------------
+def test_parse_vary_bounds_and_errors():
+    d = parse_vary("k1, c_e1=1:50", CorrectedGains())
+    assert [(x.name, x.lo, x.hi) for x in d] == [("k1", 0.03, 300.0), ("c_e1", 1.0, 50.0)]
+    for bad in ("nope", "k1,k1", "k1=5:1", "k1=a:b", "k1=0:10", ","):
+        with pytest.raises(InputError):
+            parse_vary(bad, CorrectedGains())
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.text(max_size=30))
+def test_parse_vary_never_crashes(text):
+    try:
+        out = parse_vary(text, CorrectedGains())
+    except InputError:
+        return
+    assert all(0 < x.lo <= x.hi for x in out)
+
+
+def test_problem_rejects_bad_requests():
+    with pytest.raises(InputError, match="--bound"):
+        TuningProblem.create(CTRL, bound=-1.0)
+    with pytest.raises(InputError, match="--objective"):
+        TuningProblem.create(CTRL, bound=1e-5, objective="speed")
+    with pytest.raises(InputError, match="--controller"):
+        TuningProblem.create("pid", bound=1e-5)
+    with pytest.raises(InputError, match="--vary"):
+        TuningProblem.create(CTRL, bound=1e-5, objective="omega", vary="k1")
+
+
+# -- certified-bound formulas ------------------------------------------------------------------
+def test_eso_noise_l1_norm_against_quadrature():
+    t = np.linspace(0, 60, 600_001)
+    h = np.exp(-t) * (1 - 2 * t + t**2 / 2)
+    assert ESO_POSITION_NOISE_L1 == pytest.approx(np.trapezoid(np.abs(h), t), rel=1e-6)
+
+
+def test_s1_radius_newton_matches_bisection():
+    G = CorrectedGains()
+    for rhs in (1e-3, 0.1, 3.0):
+        r = s1_radius(G.mu, G.eta1, G.K1, rhs)
+        assert G.mu * r + 2 / math.pi * G.eta1 * math.atan(G.K1 * r) == pytest.approx(rhs)
+        assert float(_s1_radius(G.mu, G.eta1, G.K1, rhs)) == pytest.approx(r, rel=1e-9)
+
+
+# -- linear model: AD against finite differences of the closed loop ------------------------------
+def test_linear_model_matches_finite_differences():
+    from ehopt.closedloop import build_closed_loop
+
+    loop = build_closed_loop(CTRL)
+    lm = build_linear_model(CTRL)
+    P, G, sc = PlantParams(), CorrectedGains(), load_scenario("high-speed")
+    pv = lm.loop.pack(P, G, sc, RigParams())
+    from ehopt import Simulator
+
+    res = Simulator(loop, dt=1e-4).run(P, G, sc, duration=0.8)  # a state the loop visits
+    x, t = res.states[-1], float(res.t[-1])
+    assert abs(res["u"][-1]) < P.input_limit  # the linear model is the unsaturated one
+    s = np.asarray(lm.loop.functions["signals"](t, pv)).ravel()
+    m = lm.at(OperatingPoint(t, x, s), pv)
+    p = loop.pack(P, G, sc)
+    keep = list(lm.keep)
+    for j, i in enumerate(keep[:7]):
+        h = 1e-7 * max(1.0, abs(x[i]))
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        fd = (np.asarray(loop.rhs(xp, t, p)) - np.asarray(loop.rhs(xm, t, p))).ravel() / (2 * h)
+        scale = np.abs(m["A"][:, j]).max() + 1e-300
+        assert np.allclose(fd[keep], m["A"][:, j], atol=1e-5 * scale, rtol=1e-4), i
+
+
+def test_crossover_is_where_the_loop_gain_is_one():
+    m = {"A_ol": np.array([[-1.0]]), "B_u": np.array([[1.0]]), "C_ol": np.array([[100.0]])}
+    w = crossover(m)  # |100/(jw + 1)| = 1 at w = sqrt(100^2 - 1)
+    assert w == pytest.approx(math.sqrt(100**2 - 1), rel=2e-3)
+    assert loop_gain(m, np.array([w]))[0] == pytest.approx(1.0, rel=5e-3)
+
+
+# -- LMI bounds on a system with a known answer ------------------------------------------------
+def test_peak_and_h2_bounds_on_a_first_order_system():
+    from ehopt.tune.lmi import _PeakSDP, h2_bound, peak_bound
+    from ehopt.tune.models import Models
+
+    a, b = 2.0, 3.0  # x' = -a x + b w, |w| <= 1: sup |x| = b/a exactly
+    A, B = np.array([[-a]]), np.array([[b]])
+    m = Models(A=[A], B_pk=[B], c_pk=[np.array([[1.0]])], A_h2=[A], B_h2=B,
+               C_h2=[np.array([[1.0]])], dc_part=0.0, loop_peak=0.0, stable=True)
+    pk = peak_bound(_PeakSDP(1, 1, 1), m)[0]
+    assert b / a <= pk <= 1.05 * b / a
+    # H2 of b/(s + a) is b / sqrt(2 a); the module reports it in 1/TIME_SCALE units
+    from ehopt.tune.models import TIME_SCALE
+
+    assert h2_bound(m)[0] == pytest.approx(TIME_SCALE * b / math.sqrt(2 * a), rel=1e-9)
+
+
+# -- command line ------------------------------------------------------------------------------
+@pytest.mark.parametrize("argv, field", [
+    (["tune", "--bound", "-1"], "--bound"),
+    (["tune", "--bound", "1e-5", "--method", "gradient"], "--method"),
+    (["tune", "--bound", "1e-5", "--vary", "zeta"], "--vary"),
+    (["tune", "--bound", "1e-5", "--duration", "0"], "--duration"),
+])
+def test_cli_bad_input_is_one_line_exit_2(argv, field, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert field in err and "\n" not in err
+
+
+def test_cli_out_is_checked_before_computing(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["tune", "--bound", "1e-5", "--out", str(f)]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+def test_cli_tune_lmi_writes_gains_usable_by_simulate_and_claims(tmp_path, capsys):
+    out = tmp_path / "t"
+    code = main(["tune", "--bound", "3e-5", "--method", "lmi", "--duration", "1",
+                 "--scenario", "high-speed", "--vary", "k1,c_e1,mu", "--max-iter", "3",
+                 "--out", str(out), "--json"])
+    data = json.loads(capsys.readouterr().out)
+    assert code == 0, data["outer_iterations"]
+    assert {p.name for p in out.iterdir()} == {"gains.toml", "tuning.json", "tuning.png"}
+    sc = data["scenarios"]["high-speed"]
+    for k in ("before", "after"):
+        assert {"max_abs_error_m", "activity", "max_abs_u"} <= set(sc[k])
+    assert data["certified_bound_m"] <= 3e-5
+    assert sc["after"]["max_abs_error_m"] <= 3e-5
+    # the gains file: simulate --gains reads it, and a claim with its [gains] table certifies
+    assert main(["simulate", "--controller", CTRL, "--scenario", "high-speed", "--duration",
+                 "0.2", "--gains", str(out / "gains.toml"), "--json"]) == 0
+    sim = json.loads(capsys.readouterr().out)
+    assert sim["gains"]["k1"] == pytest.approx(data["gains"]["k1"])
+    from ehopt.records import read_toml
+    from ehopt.verify.check import verify_claim
+    from ehopt.verify.claims import claim_from_dict
+
+    claim = dict(sc["certificate"])
+    from ehopt.tune.certify import step1_claim
+
+    G = CorrectedGains.from_dict(read_toml(out / "gains.toml")["gains"])
+    table = step1_claim(CTRL, G, PlantParams(), claim["d1_tilde_bound"], claim["e3_bound"])
+    table["gains"] = read_toml(out / "gains.toml")["gains"]
+    assert verify_claim(claim_from_dict(table), "sound").status == "certified"
+    assert predicted_bound(G, claim["d1_tilde_bound"], claim["e3_bound"], 2000.0) == \
+        pytest.approx(sc["after"]["certified_bound_m"], rel=1e-9)
+
+
+def test_cli_infeasible_exits_1_without_gains(tmp_path, capsys):
+    out = tmp_path / "t"
+    code = main(["tune", "--bound", "1e-9", "--method", "lmi", "--duration", "0.5",
+                 "--scenario", "low-speed", "--vary", "k1", "--max-iter", "1", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "binds" in err and "constraint" in err
+    assert not (out / "gains.toml").exists()
+    assert json.loads((out / "tuning.json").read_text())["feasible"] is False
+
+
+def test_nlp_runs_and_returns_bounded_gains():
+    from ehopt.tune.formulation import Evaluator
+    from ehopt.tune.nlp import solve_nlp
+
+    pr = TuningProblem.create(CTRL, scenarios=("high-speed",), bound=2e-5, vary="k1,c_e1",
+                              duration=0.3)
+    ev = Evaluator(pr)
+    res = solve_nlp(pr, ev, ev(pr.start), width=0.02, count=1, max_iter=2, backend="vm")
+    assert res.stats["iterations"] <= 2 and res.stats["constraints"] > 0
+    lo = np.array([d.lo for d in pr.vary])
+    hi = np.array([d.hi for d in pr.vary])
+    assert np.all(res.values >= lo * (1 - 1e-9)) and np.all(res.values <= hi * (1 + 1e-9))
+    assert len(res.history) >= 1 and np.isfinite(res.history[0]["objective"])
+
