@@ -29,6 +29,8 @@ __all__ = [
     "TuningProblem",
     "ScenarioEval",
     "parse_vary",
+    "designed_rates",
+    "loop_bandwidth",
     "evaluate",
 ]
 
@@ -209,6 +211,23 @@ class TuningProblem:
         lo = np.array([d.lo for d in self.vary])
         hi = np.array([d.hi for d in self.vary])
         return np.clip(np.asarray(values, dtype=float), lo, hi)
+
+
+def designed_rates(G) -> dict:
+    """The rates [1/s] the backstepping design gives its error loops (linearised switching terms).
+
+    ``e1`` filter ``c_e1 + k1``; s1 loop ``mu + (2/pi) eta1 K1``; s2 loop (the force loop, the one
+    the valve must follow) ``mu2 + (2/pi) eta2 K2`` (``mu2`` only on the corrected law). Works on
+    numbers and on CasADi symbols.
+    """
+    mu2 = G["mu2"] if "mu2" in G else 0.0
+    return {"e1": G["c_e1"] + G["k1"], "s1": G["mu"] + 2 / math.pi * G["eta1"] * G["K1"],
+            "s2": mu2 + 2 / math.pi * G["eta2"] * G["K2"]}
+
+
+def loop_bandwidth(gains: Record) -> float:
+    """Fastest designed loop rate [rad/s] (see :func:`designed_rates`)."""
+    return float(max(designed_rates(gains.to_dict()).values()))
 
 
 def parse_vary(text: str | None, start: Record) -> tuple[Decision, ...]:

@@ -9,7 +9,7 @@ fine simulation at a few times of each scenario), :class:`ModelSet` gives
   is added to the bound) and the noise channels ``B_n diag(n_max)``; output ``e1 = xi_1``;
 * the **H2 system** from unit white noise through a second-order noise filter (bandwidth and RMS
   of the noise model) to ``du/dt = C_u x' + D_n n'`` (no feedthrough, so the H2 norm is finite);
-* the loop gain ``|H(jw)|`` above the admissible crossover.
+* the loop-bandwidth ratio: fastest designed loop rate over its limit.
 
 All in balanced coordinates (one diagonal similarity for every point) and scaled time, so the SDPs
 are well conditioned.
@@ -24,7 +24,8 @@ import numpy as np
 from scipy.linalg import matrix_balance
 
 from ..observer import load_rate_bound
-from .linear import LinearModel, OperatingPoint, build_linear_model, loop_gain
+from .formulation import loop_bandwidth
+from .linear import LinearModel, OperatingPoint, build_linear_model
 
 __all__ = ["operating_points", "ModelSet", "Models"]
 
@@ -104,8 +105,6 @@ class ModelSet:
         self.fdot_max = [P.mass * load_rate_bound(s, P.mass) for s in problem.scenarios]
         self.f_max = [abs(s.load_step) + abs(s.load_sine) for s in problem.scenarios]
         self.n_max = noise.peak_factor * noise.sigmas
-        wl = problem.loop_bandwidth_max
-        self.omegas = None if wl is None else wl * np.geomspace(1, 30, 8)
         self._T = None
         self._L = []
 
@@ -161,8 +160,10 @@ class ModelSet:
             c_l.append(T[0] * Lg[0][None, :])  # e1 [m] = T_0 xi_0
             Ah_l.append(Ah)
             Ch_l.append(Ch)
-            if self.omegas is not None:
-                peak = max(peak, float(loop_gain(m, self.omegas).max()))
+
+        wl = self.problem.loop_bandwidth_max
+        if wl is not None:  # the loop-bandwidth constraint: fastest designed rate / its limit
+            peak = loop_bandwidth(gains) / wl
         Bh = np.zeros((n + 2 * nn, nn))
         Bh[n + nn:, :] = g * np.eye(nn)
         return Models(A=A_l, B_pk=Bpk_l, c_pk=c_l, A_h2=Ah_l, B_h2=Bh, C_h2=Ch_l, dc_part=dc,

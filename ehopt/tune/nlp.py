@@ -6,8 +6,7 @@ max |e3|). The closed loop is integrated by the simulator's own compiled-step co
 times of the fine simulation at the start gains (each window starts from the fine simulation's
 state there); the max |e1|, |u| and pressure constraints are epigraph constraints at every output
 sample of the windows. The certified bound enters through the step-1 claim's own formula (the
-s1 radius by unrolled Newton iterations), the loop bandwidth through ``|H(jw)|^2 <= 1`` on a
-frequency grid at two operating points. CasADi differentiates all of it exactly (forward mode:
+s1 radius by unrolled Newton iterations), the loop bandwidth through the designed loop rates. CasADi differentiates all of it exactly (forward mode:
 few decision variables, many constraints); IPOPT uses a limited-memory Hessian.
 
 The windows and the frozen initial states are approximations; :mod:`ehopt.tune.run` validates
@@ -27,8 +26,7 @@ from ..observer import load_rate_bound
 from ..jit import compile_functions
 from ..simulate import Simulator
 from .certify import ESO_POSITION_NOISE_L1
-from .linear import build_linear_model
-from .models import operating_points
+from .formulation import designed_rates
 
 __all__ = ["NLPResult", "solve_nlp", "windows"]
 
@@ -99,8 +97,8 @@ def _rollout(problem, ev, dt: float, out_dt: float, n_samples: int):
     return roll, sc.period
 
 
-def solve_nlp(problem, ev, evals, *, width: float = 0.5, count: int = 2,
-              dt: float | None = None, max_iter: int = 40, target: float | None = None,
+def solve_nlp(problem, ev, evals, *, width: float = 0.3, count: int = 1,
+              dt: float | None = None, max_iter: int = 60, target: float | None = None,
               progress=None, backend: str = "auto", lm=None) -> NLPResult:
     """Solve the tuning NLP from ``problem.start`` (see the module docstring).
 
@@ -195,27 +193,14 @@ def solve_nlp(problem, ev, evals, *, width: float = 0.5, count: int = 2,
         cons.append(bnd * inv_bound / 0.98)
         lbg.append([-np.inf])
         ubg.append([1.0])
-    # loop bandwidth: |H(jw)|^2 <= 1 above the admissible crossover
+    # loop bandwidth: every designed loop rate below the admissible fraction of the valve's
     wl = problem.loop_bandwidth_max
     if wl is not None:
-        lm = lm or build_linear_model(problem.controller, rig)
-        ops = operating_points(problem, evals, lm, per_scenario=1)[:2]
-        wpar = par("w_limit", wl)
-        for j, (k, op) in enumerate(ops):
-            pw = par(f"op_p{j}", lm.loop.pack(P, problem.start, problem.scenarios[k], rig))
-            p = ca.vertcat(pw[:ga], gains_mx, pw[ga + ng:])
-            xp = op.x[:lm.n_plant]
-            xc = op.x[lm.n_plant:lm.n_plant + lm.n_control]
-            mats = lm.matrices(par(f"op_xp{j}", xp), par(f"op_xc{j}", xc),
-                               par(f"op_s{j}", op.signals), p)
-            A, B, C = mats[5], mats[6], mats[7]
-            n = A.shape[0]
-            for w in np.geomspace(1, 30, 6):
-                I = wpar * w * ca.MX.eye(n)
-                v = ca.solve(ca.blockcat([[-A, -I], [I, -A]]), ca.vertcat(B, ca.MX.zeros(n, 1)))
-                cons.append(ca.mtimes(C, v[:n]) ** 2 + ca.mtimes(C, v[n:]) ** 2)
-                lbg.append([-np.inf])
-                ubg.append([1.0])
+        inv_wl = par("inv_w_limit", 1.0 / wl)
+        for rate in designed_rates(G).values():
+            cons.append(rate * inv_wl)
+            lbg.append([-np.inf])
+            ubg.append([1.0])
     xvar = ca.vertcat(z, E3, tau)
     pvar = ca.vertcat(*pars)
     pval = np.concatenate(values)

@@ -17,11 +17,11 @@ import numpy as np
 
 from ..errors import EhoptError
 from .certify import certify, d1_bound, predicted_bound, worst
-from .formulation import Evaluator, ScenarioEval, TuningProblem, violations
+from .formulation import Evaluator, ScenarioEval, TuningProblem, loop_bandwidth, violations
 from .linear import build_linear_model, crossover
 from .models import ModelSet, operating_points
 
-__all__ = ["TuningOutcome", "Infeasible", "tune", "loop_bandwidth"]
+__all__ = ["TuningOutcome", "Infeasible", "tune", "crossover_at_command"]
 
 
 class Infeasible(EhoptError):
@@ -55,6 +55,7 @@ class TuningOutcome:
     certified_after: list
     bandwidth_before: float | None
     bandwidth_after: float | None
+    crossover: tuple = (None, None)
     solver: dict = field(default_factory=dict)
     history: list = field(default_factory=list)
     outer: list = field(default_factory=list)
@@ -86,7 +87,11 @@ class TuningOutcome:
             "certified_bound_m": self.certified_bound_m,
             "loop_bandwidth_rad_s": {"before": self.bandwidth_before,
                                      "after": self.bandwidth_after,
-                                     "limit": pb.loop_bandwidth_max},
+                                     "limit": pb.loop_bandwidth_max,
+                                     "definition": "fastest designed loop rate: max(c_e1 + k1, "
+                                     "mu + (2/pi) eta1 K1, mu2 + (2/pi) eta2 K2)"},
+            "crossover_at_command_rad_s": {"before": self.crossover[0],
+                                           "after": self.crossover[1]},
             "constraints": {"u_max_V": pb.u_margin * pb.plant.input_limit,
                             "omega_max_rad_s": pb.omega_max,
                             "pressure_range_Pa": [pb.plant.return_pressure,
@@ -100,8 +105,10 @@ class TuningOutcome:
         }
 
 
-def loop_bandwidth(problem: TuningProblem, lm, gains, evals) -> float:
-    """Largest loop crossover [rad/s] over the operating points of ``evals``."""
+def crossover_at_command(problem: TuningProblem, lm, gains, evals) -> float:
+    """Largest crossover [rad/s] of the loop broken at the valve command (ideal valve) over the
+    operating points of ``evals`` (a diagnostic: the law's model inversion keeps it near the
+    hydraulic frequency whatever the gains, so it is reported, not constrained)."""
     out = 0.0
     for k, op in operating_points(problem, evals, lm, per_scenario=1):
         p = lm.loop.pack(problem.plant, gains, problem.scenarios[k], problem.rig)
@@ -130,7 +137,8 @@ def tune(problem: TuningProblem, method: str = "lmi", *, outer: int = 3, progres
     before = ev(problem.start)
     cert_before = certify(problem, problem.start, before, noise)
     lm = build_linear_model(problem.controller, problem.rig)
-    bw_before = loop_bandwidth(problem, lm, problem.start, before)
+    bw_before = loop_bandwidth(problem.start)
+    xo_before = crossover_at_command(problem, lm, problem.start, before)
     target = problem.bound
     current, cur_evals = problem, before
     history, outers, solver_stats = [], [], {"method": method}
@@ -152,7 +160,7 @@ def tune(problem: TuningProblem, method: str = "lmi", *, outer: int = 3, progres
         gains = current.gains(current.clip(res.values))
         after = ev(gains)
         cert_after = certify(problem, gains, after, noise)
-        bw = loop_bandwidth(problem, lm, gains, after)
+        bw = loop_bandwidth(gains)
         viol = violations(problem, after, {"loop_bandwidth": bw,
                                            "certified_bound": worst(cert_after)})
         history += [{**h, "outer": k} for h in res.history]
@@ -162,6 +170,7 @@ def tune(problem: TuningProblem, method: str = "lmi", *, outer: int = 3, progres
                        "certified_bound_m": worst(cert_after),
                        "violations": [v[0] for v in viol]})
         best = (gains, after, cert_after, bw, viol)
+        xo_after = crossover_at_command(problem, lm, gains, after)
         if not viol:
             break
         # tighten by the ratio missed (simulated error, or certified bound) and go again
@@ -174,7 +183,7 @@ def tune(problem: TuningProblem, method: str = "lmi", *, outer: int = 3, progres
     outcome = TuningOutcome(
         problem=problem, gains=gains, before=before, after=after,
         certified_before=cert_before, certified_after=cert_after, bandwidth_before=bw_before,
-        bandwidth_after=bw, solver=solver_stats, history=history, outer=outers,
+        bandwidth_after=bw, crossover=(xo_before, xo_after), solver=solver_stats, history=history, outer=outers,
         wall_s=time.perf_counter() - clock, feasible=not viol,
         binding=viol[0] if viol else None,
     )

@@ -1,0 +1,109 @@
+"""Targets of issue 8 point 6: ``ehopt tune`` on the rig preset, both scenarios, both methods.
+
+(i)  at the simulated max error of the hand-chosen defaults, >= 2x less control activity, or at
+     their activity >= 2x smaller max error;
+(ii) every returned gain set has its certified bound <= --bound;
+(iii) wall time of the command (under 5 min with nlp, under 10 s with lmi on the 2-core machine).
+
+Each method runs as the real command (``python -m ehopt.cli tune ...``) in a subprocess, timed
+from outside; the first nlp run of a structure compiles its NLP (cached afterwards), so it is run
+twice and both times are reported. The defaults are simulated on the same plant.
+
+Usage::
+
+    python benchmarks/bench_tune.py --out DIR [--short]
+
+``--short`` (the test): the ideal plant, 1 s, lmi only, 2 iterations.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from ehopt import Simulator, load_scenario
+from ehopt.records import atomic_write_text
+from ehopt.rig import load_params
+
+START = Path(__file__).resolve().parent.parent / "studies" / "rig_start_gains.toml"
+CTRL = "rbfsmeso-corrected"
+
+
+def run_tune(method: str, bound: float, out: Path, extra: list[str]) -> dict:
+    cmd = [sys.executable, "-m", "ehopt.cli", "tune", "--controller", CTRL, "--bound", str(bound),
+           "--method", method, "--out", str(out), *extra]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    data = json.loads((out / "tuning.json").read_text()) if (out / "tuning.json").exists() else {}
+    return {"method": method, "exit": proc.returncode, "command_wall_s": wall,
+            "stderr": proc.stderr.strip().splitlines()[-1:] if proc.returncode else [],
+            "result": data}
+
+
+def defaults_on(params: str | None, duration: float | None) -> dict:
+    p = load_params(params)
+    sim = Simulator(CTRL, dt=1e-4, rig=None if p.rig.is_ideal else p.rig)
+    g = sim.loop.controller.default_gains()
+    out = {}
+    for name in ("low-speed", "high-speed"):
+        kw = {} if p.rig.is_ideal else {"rig": p.rig}
+        r = sim.run(p.plant, g, load_scenario(name), duration=duration, **kw)
+        out[name] = {"max_abs_error_m": r.metrics["max_abs_error_m"],
+                     "activity": r.metrics["rms_du_dt"], "max_abs_u": r.metrics["max_abs_u"]}
+    return out
+
+
+def targets(defaults: dict, res: dict, bound: float) -> dict:
+    """Target (i) per scenario and (ii) from a tuning.json."""
+    out = {}
+    scen = res.get("scenarios", {})
+    for name, d in defaults.items():
+        a = scen.get(name, {}).get("after")
+        if a is None:
+            continue
+        less_activity = (a["max_abs_error_m"] <= d["max_abs_error_m"]
+                         and d["activity"] >= 2 * a["activity"])
+        less_error = (a["activity"] <= d["activity"]
+                      and d["max_abs_error_m"] >= 2 * a["max_abs_error_m"])
+        out[name] = {"activity_ratio": d["activity"] / a["activity"],
+                     "error_ratio": d["max_abs_error_m"] / a["max_abs_error_m"],
+                     "target_i": bool(less_activity or less_error)}
+    cb = res.get("certified_bound_m")
+    out["target_ii"] = bool(res.get("feasible") and cb is not None and cb <= bound)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--short", action="store_true")
+    ap.add_argument("--bound", type=float, default=None, help="E_max [m] (rig: 6e-3)")
+    args = ap.parse_args(argv)
+    args.out.mkdir(parents=True, exist_ok=True)
+    if args.short:
+        params, bound, duration = None, args.bound or 3e-5, 1.0
+        extra = ["--duration", "1", "--max-iter", "2", "--vary", "k1,c_e1,mu"]
+        runs = [("lmi", "lmi")]
+    else:
+        params, bound, duration = "rig", args.bound or 6e-3, None
+        extra = ["--params", "rig", "--gains", str(START)]
+        runs = [("lmi", "lmi"), ("nlp", "nlp-first"), ("nlp", "nlp-cached")]
+    defaults = defaults_on(params, duration)
+    report = {"bound_m": bound, "params": params or "ideal", "defaults": defaults, "runs": []}
+    for method, label in runs:
+        r = run_tune(method, bound, args.out / label, extra)
+        r["label"] = label
+        r["targets"] = targets(defaults, r["result"], bound)
+        report["runs"].append(r)
+        print(f"{label}: exit {r['exit']}, {r['command_wall_s']:.1f} s, targets {r['targets']}")
+    atomic_write_text(args.out / "bench_tune.json", json.dumps(report, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
