@@ -35,24 +35,32 @@ __all__ = ["NLPResult", "solve_nlp", "windows"]
 class NLPResult:
     values: np.ndarray
     history: list = field(default_factory=list)
+    windows: list = field(default_factory=list)
     stats: dict = field(default_factory=dict)
 
 
 def windows(evals, width: float, count: int) -> list[tuple[int, int, int]]:
-    """``(scenario index, first sample, last sample)`` around the ``count`` worst |e1| peaks."""
+    """``(scenario index, first sample, last sample)``: per scenario, around the worst |e1| and,
+    for ``count`` >= 2, the worst |e3| (the force-loop error the certified bound depends on), then
+    further |e1| peaks, each ``width`` long (80 % before the peak)."""
     out = []
     for k, ev in enumerate(evals):
         res = ev.result
         dt = float(res.t[1] - res.t[0])
-        e = np.abs(res["error"]).copy()
         n_before, n_after = int(0.8 * width / dt), int(0.2 * width / dt)
-        for _ in range(count):
-            i = int(np.argmax(e))
-            if e[i] <= 0:
+        signals = [np.abs(res["error"]).copy()]
+        if "e3" in res.output_names:
+            signals.append(np.abs(res["e3"]).copy())
+        taken = np.zeros(len(res.t), dtype=bool)
+        for j in range(count):
+            sig = signals[min(j, len(signals) - 1)] if j < 2 else signals[0]
+            sig = np.where(taken, 0, sig)
+            i = int(np.argmax(sig))
+            if sig[i] <= 0:
                 break
-            a, b = max(0, i - n_before), min(len(e) - 1, i + n_after)
+            a, b = max(0, i - n_before), min(len(sig) - 1, i + n_after)
             out.append((k, a, b))
-            e[max(0, a - n_after):b + n_before] = 0  # the next peak elsewhere
+            taken[max(0, a - n_after):b + n_before] = True  # the next window elsewhere
     return out
 
 
@@ -97,7 +105,7 @@ def _rollout(problem, ev, dt: float, out_dt: float, n_samples: int):
     return roll, sc.period
 
 
-def solve_nlp(problem, ev, evals, *, width: float = 0.3, count: int = 1,
+def solve_nlp(problem, ev, evals, *, width: float = 1.0, count: int = 2,
               dt: float | None = None, max_iter: int = 60, target: float | None = None,
               progress=None, backend: str = "auto", lm=None) -> NLPResult:
     """Solve the tuning NLP from ``problem.start`` (see the module docstring).
@@ -249,7 +257,10 @@ def solve_nlp(problem, ev, evals, *, width: float = 0.3, count: int = 1,
                for i, (o, v) in enumerate(zip(it.get("obj", []), it.get("inf_pr", [])))]
     zs = np.asarray(sol["x"]).ravel()[:nz]
     return NLPResult(
-        values=np.exp(zs), history=history,
+        values=np.exp(zs), history=history, windows=[(problem.scenarios[k].name,
+                                                      float(evals[k].result.t[a]),
+                                                      float(evals[k].result.t[b]))
+                                                     for k, a, b in wins],
         stats={"return_status": st.get("return_status"), "success": bool(st.get("success")),
                "iterations": int(st.get("iter_count", 0)), "windows": len(wins),
                "window_s": width, "nlp_dt": dt, "constraints": int(g.numel()),

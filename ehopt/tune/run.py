@@ -173,10 +173,13 @@ def tune(problem: TuningProblem, method: str = "lmi", *, outer: int = 3, progres
         xo_after = crossover_at_command(problem, lm, gains, after)
         if not viol:
             break
-        # tighten by the ratio missed (simulated error, or certified bound) and go again
+        # tighten by the ratio missed (simulated error, or certified bound) and go again; the
+        # NLP first re-picks its windows at the new gains' worst errors (a miss outside its
+        # windows is not a reason to ask for less error inside them)
         ratio = max(sim_max / problem.bound, (worst(cert_after) or 2 * problem.bound)
                     / problem.bound)
-        target = target / max(ratio, 1.05)
+        if method != "nlp" or _inside_windows(res, after):
+            target = target / max(ratio, 1.05)
         current = replace(current, start=gains)
         cur_evals = after
     gains, after, cert_after, bw, viol = best
@@ -190,6 +193,15 @@ def tune(problem: TuningProblem, method: str = "lmi", *, outer: int = 3, progres
     if viol:
         raise Infeasible(viol[0], outcome)
     return outcome
+
+
+def _inside_windows(res, after) -> bool:
+    """Whether every scenario's worst |e1| lies inside one of the NLP's windows."""
+    for ev in after:
+        t = float(ev.result.t[int(np.argmax(np.abs(ev.result["error"])))])
+        if not any(s == ev.scenario and a <= t <= b for s, a, b in res.windows):
+            return False
+    return True
 
 
 def _lmi_target(problem, ms: ModelSet, evals, target: float) -> float:
