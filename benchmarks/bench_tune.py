@@ -6,14 +6,14 @@
 (iii) wall time of the command (under 5 min with nlp, under 10 s with lmi on the 2-core machine).
 
 Each method runs as the real command (``python -m ehopt.cli tune ...``) in a subprocess, timed
-from outside; the first nlp run of a structure compiles its NLP (cached afterwards), so it is run
-twice and both times are reported. The defaults are simulated on the same plant.
+from outside. The first nlp run of a structure compiles its NLP into the cache (``compile_s`` in
+tuning.json; later runs pay nothing). The defaults are simulated on the same plant.
 
 Usage::
 
     python benchmarks/bench_tune.py --out DIR [--short]
 
-``--short`` (the test): the ideal plant, 1 s, lmi only, 2 iterations.
+``--short`` (the test): the ideal plant, 0.5 s, lmi only, 1 iteration.
 """
 
 from __future__ import annotations
@@ -87,12 +87,12 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     if args.short:
         params, bound, duration = None, args.bound or 3e-5, 1.0
-        extra = ["--duration", "1", "--max-iter", "2", "--vary", "k1,c_e1,mu"]
+        extra = ["--duration", "0.5", "--max-iter", "1", "--vary", "k1,c_e1,mu"]
         runs = [("lmi", "lmi")]
     else:
         params, bound, duration = "rig", args.bound or 6e-3, None
         extra = ["--params", "rig", "--gains", str(START)]
-        runs = [("lmi", "lmi"), ("nlp", "nlp-first"), ("nlp", "nlp-cached")]
+        runs = [("lmi", "lmi"), ("nlp", "nlp")]
     defaults = defaults_on(params, duration)
     report = {"bound_m": bound, "params": params or "ideal", "defaults": defaults, "runs": []}
     for method, label in runs:

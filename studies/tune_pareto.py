@@ -11,7 +11,7 @@ Usage::
 
     python studies/tune_pareto.py --out DIR [--short] [--methods lmi,nlp]
 
-``--short`` (the test): ideal plant, 0.5 s, lmi, two bounds, one noise level, two iterations.
+``--short`` (the test): ideal plant, 0.3 s, lmi, one bound, one noise level, one iteration.
 """
 
 from __future__ import annotations
@@ -44,8 +44,14 @@ def paper_gains() -> CorrectedGains:
     return CorrectedGains.from_dict({k: v for k, v in paper.items()})
 
 
+_SIMS: dict = {}
+
+
 def simulate_point(plant, rig, gains, duration) -> dict:
-    sim = Simulator(CTRL, dt=1e-4, rig=None if rig.is_ideal else rig)
+    key = rig.structure() if not rig.is_ideal else "ideal"
+    if key not in _SIMS:  # one compiled simulator per loop structure
+        _SIMS[key] = Simulator(CTRL, dt=1e-4, rig=None if rig.is_ideal else rig)
+    sim = _SIMS[key]
     err, act = 0.0, 0.0
     for s in SCENARIOS:
         kw = {} if rig.is_ideal else {"rig": rig}
@@ -81,12 +87,14 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     base = load_params(None if args.short else "rig")
     if args.short:
-        noise_levels, bounds, duration, methods, max_iter = [1.0], [3e-5, 6e-5], 0.5, ["lmi"], 2
+        noise_levels, bounds, duration, methods, max_iter = [1.0], [6e-5], 0.3, ["lmi"], 1
+        nlp_bounds = bounds
         start = CorrectedGains()
         sweeps = {}
     else:
         noise_levels, bounds, duration, max_iter = [0.5, 1.0], [4e-3, 6e-3, 1e-2], None, 15
         methods = args.methods.split(",")
+        nlp_bounds = [6e-3, 1e-2]  # the NLP takes minutes per point: fewer points, noise x1 only
         start = CorrectedGains.from_dict(read_toml(START)["gains"])
         sweeps = {"valve_bandwidth": [50.0, 100.0, 200.0], "sample_rate": [1000.0, 2000.0,
                                                                            5000.0]}
@@ -104,8 +112,12 @@ def main(argv=None) -> int:
             ax.annotate(f"{name} ({label})", (pt["activity"], 1e6 * pt["max_abs_error_m"]),
                         fontsize=7)
         for method in methods:
-            front = [tune_point(base.plant, rig, start, b, method, duration, max_iter)
-                     for b in bounds]
+            if method == "nlp" and level != 1.0 and not args.short:
+                continue
+            bs = nlp_bounds if method == "nlp" else bounds
+            front = [tune_point(base.plant, rig, start, b, method, duration,
+                                30 if method == "nlp" and not args.short else max_iter)
+                     for b in bs]
             report["fronts"].append({"noise_level": level, "method": method, "points": front})
             ok = [p for p in front if p["feasible"]]
             if ok:

@@ -28,7 +28,8 @@ def add_parser(sub) -> None:
     from .formulation import METHODS, OBJECTIVES
 
     p = sub.add_parser("tune", help="optimise controller gains under bounded-error constraints")
-    p.add_argument("--controller", default="rbfsmeso-corrected", help=" | ".join(controller_names()))
+    p.add_argument("--controller", default="rbfsmeso-corrected",
+                   help=" | ".join(controller_names()))
     p.add_argument("--scenario", action="append", metavar="NAME",
                    help=f"{' | '.join(scenario_names())} or FILE.toml (repeat; default: both)")
     p.add_argument("--bound", type=float, required=True, metavar="E_MAX",
@@ -37,7 +38,8 @@ def add_parser(sub) -> None:
     p.add_argument("--method", default="lmi", help=" | ".join(METHODS))
     p.add_argument("--vary", metavar="LIST", help="gains to tune, e.g. k1,c_e1=1:50,omega_e")
     p.add_argument("--params", metavar="FILE|rig",
-                   help="plant (and rig) parameters: TOML with [plant] and [rig], or the preset rig")
+                   help="plant (and rig) parameters: TOML with [plant] and [rig], or the "
+                        "preset rig")
     p.add_argument("--gains", metavar="FILE", help="start gains, TOML with a [gains] table")
     p.add_argument("--valve-bandwidth", type=float, metavar="HZ",
                    help="servo-valve bandwidth [Hz]: loop crossover <= half of it "
@@ -118,9 +120,9 @@ def run_command(args) -> int:
 
 def _summary(outcome) -> None:
     for b, a in zip(outcome.before, outcome.after):
-        print(f"{a.scenario}: max |e1| {1e6 * b.max_abs_error_m:.4g} -> {1e6 * a.max_abs_error_m:.4g}"
-              f" um, activity {b.activity:.4g} -> {a.activity:.4g} V/s, max |u| "
-              f"{b.max_abs_u:.3g} -> {a.max_abs_u:.3g} V")
+        print(f"{a.scenario}: max |e1| {1e6 * b.max_abs_error_m:.4g} -> "
+              f"{1e6 * a.max_abs_error_m:.4g} um, activity {b.activity:.4g} -> "
+              f"{a.activity:.4g} V/s, max |u| {b.max_abs_u:.3g} -> {a.max_abs_u:.3g} V")
     cb = outcome.certified_bound_m
     print(f"certified |e1| bound {'none' if cb is None else f'{1e6 * cb:.4g} um'} "
           f"(limit {1e6 * outcome.problem.bound:.4g} um); gains "

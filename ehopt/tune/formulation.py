@@ -171,7 +171,8 @@ class TuningProblem:
             for d in decisions
         )
         if start.omega_e > omega_max:
-            raise InputError("gains.omega_e", start.omega_e, f"a start value <= {omega_max:g} rad/s")
+            raise InputError("gains.omega_e", start.omega_e,
+                             f"a start value <= {omega_max:g} rad/s")
         if objective == "omega" and "omega_e" not in [d.name for d in decisions]:
             raise InputError("--vary", vary, "a list including omega_e for --objective omega")
         dt = kwargs.pop("dt", None) or ctrl.recommended_dt
@@ -317,7 +318,8 @@ class Evaluator:
             scenario=scenario.name, status=res.status, message=res.message,
             max_abs_error_m=res.metrics["max_abs_error_m"], activity=res.metrics["rms_du_dt"],
             max_abs_u=res.metrics["max_abs_u"],
-            pressure_min=float(min(p1.min(), p2.min())), pressure_max=float(max(p1.max(), p2.max())),
+            pressure_min=float(min(p1.min(), p2.min())),
+            pressure_max=float(max(p1.max(), p2.max())),
             max_abs_e3=float(np.max(np.abs(e3))), result=res,
         )
 

@@ -93,7 +93,7 @@ def peak_bound(sdp: _PeakSDP, models: Models, alpha_hint: float | None = None):
     if alpha_hint is None:
         grid = 2 * decay * np.geomspace(1e-3, 0.9, 7)
     else:
-        grid = np.clip(alpha_hint * np.geomspace(0.6, 1.6, 3), 1e-6 * decay, 1.9 * decay)
+        grid = [min(alpha_hint, 1.9 * decay)]  # the previous P-step's alpha (still valid)
     best = (math.inf, None, None)
     tried = {}
     for a in grid:
@@ -105,7 +105,7 @@ def peak_bound(sdp: _PeakSDP, models: Models, alpha_hint: float | None = None):
         k = int(np.argmin([tried[float(a)] for a in grid]))
         lo, hi = math.log(grid[max(k - 1, 0)]), math.log(grid[min(k + 1, len(grid) - 1)])
         g = (math.sqrt(5) - 1) / 2
-        for _ in range(5):
+        for _ in range(3):
             c, d = hi - g * (hi - lo), lo + g * (hi - lo)
             vc, sc = sdp.solve(models, math.exp(c))
             vd, sd = sdp.solve(models, math.exp(d))
@@ -143,6 +143,7 @@ class LMIResult:
 
     values: np.ndarray
     peak_m: float
+    target_m: float
     activity_bound: float
     predicted_certified_m: float
     loop_peak: float
@@ -163,8 +164,8 @@ class _Point:
     cert: float
 
 
-def solve_lmi(problem, modelset, cert_fn, *, target: float, max_iter: int = 25,
-              progress=None) -> LMIResult:
+def solve_lmi(problem, modelset, cert_fn, *, target: float, max_iter: int = 15,
+              progress=None, calibrate: float | None = None) -> LMIResult:
     """Alternate P-steps and gain-steps from the problem's start gains.
 
     Parameters
@@ -176,6 +177,9 @@ def solve_lmi(problem, modelset, cert_fn, *, target: float, max_iter: int = 25,
     target : float
         Bound the model's peak |e1| must respect [m] (the outer loop tightens it when the fine
         simulation exceeds ``--bound``).
+    calibrate : float, optional
+        The simulated max |e1| at the start gains [m]: the target is then scaled by the ratio of
+        the LMI's peak bound to it (the LMIs give the trade-off's shape, the simulation its scale).
     """
     start = time.perf_counter()
     names = problem.names
@@ -194,7 +198,7 @@ def solve_lmi(problem, modelset, cert_fn, *, target: float, max_iter: int = 25,
         mods = modelset(gains)
         pk, a, Q, M = peak_bound(peak_sdp, mods, hint)
         h2, X = h2_bound(mods)
-        solves[0] += 7 if hint is None else 3
+        solves[0] += 13 if hint is None else 1
         return _Point(z, mods, pk, a, Q, M, h2, X, cert_fn(gains))
 
     def violation(pt: _Point) -> float:
@@ -213,6 +217,8 @@ def solve_lmi(problem, modelset, cert_fn, *, target: float, max_iter: int = 25,
 
     z = np.log(problem.values(problem.start))
     pt = analyse(z)
+    if calibrate and math.isfinite(pt.peak):  # the model's conservatism at the start, divided out
+        target = target * pt.peak / calibrate
     ref_h2 = pt.h2 if math.isfinite(pt.h2) and pt.h2 > 0 else 1.0
 
     def merit(p):
@@ -241,7 +247,7 @@ def solve_lmi(problem, modelset, cert_fn, *, target: float, max_iter: int = 25,
         if rho < 1e-3:
             break
     return LMIResult(
-        values=np.exp(pt.z), peak_m=pt.peak, activity_bound=pt.h2,
+        values=np.exp(pt.z), peak_m=pt.peak, target_m=target, activity_bound=pt.h2,
         predicted_certified_m=pt.cert, loop_peak=pt.models.loop_peak, history=history,
         stats={"iterations": it, "sdp_solves": solves[0], "final_trust_region": rho,
                "violation": violation(pt), "wall_s": time.perf_counter() - start},

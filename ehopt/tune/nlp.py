@@ -6,8 +6,9 @@ max |e3|). The closed loop is integrated by the simulator's own compiled-step co
 times of the fine simulation at the start gains (each window starts from the fine simulation's
 state there); the max |e1|, |u| and pressure constraints are epigraph constraints at every output
 sample of the windows. The certified bound enters through the step-1 claim's own formula (the
-s1 radius by unrolled Newton iterations), the loop bandwidth through the designed loop rates. CasADi differentiates all of it exactly (forward mode:
-few decision variables, many constraints); IPOPT uses a limited-memory Hessian.
+s1 radius by unrolled Newton iterations), the loop bandwidth through the designed loop rates.
+CasADi differentiates all of it exactly (forward mode: few decision variables, many
+constraints); IPOPT uses a limited-memory Hessian.
 
 The windows and the frozen initial states are approximations; :mod:`ehopt.tune.run` validates
 every result on the fine grid over the whole horizon and re-solves with a tightened bound if needed.
@@ -22,8 +23,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from ..observer import load_rate_bound
 from ..jit import compile_functions
+from ..observer import load_rate_bound
 from ..simulate import Simulator
 from .certify import ESO_POSITION_NOISE_L1
 from .formulation import designed_rates
@@ -106,7 +107,7 @@ def _rollout(problem, ev, dt: float, out_dt: float, n_samples: int):
 
 
 def solve_nlp(problem, ev, evals, *, width: float = 1.0, count: int = 2,
-              dt: float | None = None, max_iter: int = 60, target: float | None = None,
+              dt: float | None = None, max_iter: int = 30, target: float | None = None,
               progress=None, backend: str = "auto", lm=None) -> NLPResult:
     """Solve the tuning NLP from ``problem.start`` (see the module docstring).
 

@@ -154,8 +154,8 @@ def tune(problem: TuningProblem, method: str = "lmi", *, outer: int = 3, progres
             from .lmi import solve_lmi
 
             ms = ModelSet(current, cur_evals, lm)
-            res = solve_lmi(current, ms, _cert_predictor(current, cur_evals),
-                            target=_lmi_target(current, ms, cur_evals, target),
+            res = solve_lmi(current, ms, _cert_predictor(current, cur_evals), target=target,
+                            calibrate=max(e.max_abs_error_m for e in cur_evals),
                             progress=progress, **opts)
         gains = current.gains(current.clip(res.values))
         after = ev(gains)
@@ -170,7 +170,6 @@ def tune(problem: TuningProblem, method: str = "lmi", *, outer: int = 3, progres
                        "certified_bound_m": worst(cert_after),
                        "violations": [v[0] for v in viol]})
         best = (gains, after, cert_after, bw, viol)
-        xo_after = crossover_at_command(problem, lm, gains, after)
         if not viol:
             break
         # tighten by the ratio missed (simulated error, or certified bound) and go again; the
@@ -183,10 +182,12 @@ def tune(problem: TuningProblem, method: str = "lmi", *, outer: int = 3, progres
         current = replace(current, start=gains)
         cur_evals = after
     gains, after, cert_after, bw, viol = best
+    xo_after = crossover_at_command(problem, lm, gains, after)
     outcome = TuningOutcome(
         problem=problem, gains=gains, before=before, after=after,
         certified_before=cert_before, certified_after=cert_after, bandwidth_before=bw_before,
-        bandwidth_after=bw, crossover=(xo_before, xo_after), solver=solver_stats, history=history, outer=outers,
+        bandwidth_after=bw, crossover=(xo_before, xo_after), solver=solver_stats,
+        history=history, outer=outers,
         wall_s=time.perf_counter() - clock, feasible=not viol,
         binding=viol[0] if viol else None,
     )
@@ -202,20 +203,6 @@ def _inside_windows(res, after) -> bool:
         if not any(s == ev.scenario and a <= t <= b for s, a, b in res.windows):
             return False
     return True
-
-
-def _lmi_target(problem, ms: ModelSet, evals, target: float) -> float:
-    """The model's peak bound scaled to the simulation: the LMI bound at the start gains is
-    conservative by a factor (box inputs, ellipsoid), measured here and divided out."""
-    from .lmi import _PeakSDP, peak_bound
-
-    m = ms(problem.start)
-    sdp = _PeakSDP(m.A[0].shape[0], m.B_pk[0].shape[1], len(m.A))
-    pk = peak_bound(sdp, m)[0]
-    sim = max(e.max_abs_error_m for e in evals)
-    if not np.isfinite(pk) or sim <= 0:
-        return target
-    return target * pk / sim
 
 
 def _jsonable(d: dict) -> dict:
