@@ -10,7 +10,7 @@ import casadi as ca
 import mpmath
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from ehopt import InputError
@@ -180,10 +180,16 @@ def _expressions(draw, depth=3):
 
 @settings(max_examples=150, deadline=None)
 @given(_expressions(), st.floats(-3, 3), st.floats(-3, 3))
+@example("sin(log((1) - (1)))", 0.0, 0.0)
 def test_exact_evaluation_encloses_the_value(text, a, b):
     """The 256-bit interval walk of the SX instructions agrees with CasADi's float value."""
-    with collecting() as col:
-        e = parse_expression(text, {"x": x, "y": y})
+    try:
+        with collecting() as col:
+            e = parse_expression(text, {"x": x, "y": y})
+    except InputError as exc:
+        # a constant piece outside its domain, e.g. log(1 - 1): refused at parse time, as it must be
+        assert "constants inside the domain" in str(exc), exc
+        assume(False)
     p = col.symbols
     f = ca.Function("f", [x, y, p], [e])
     enc = ExactFunction(f)([a], [b], [c.interval() for c in col.constants])[0][0]
