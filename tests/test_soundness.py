@@ -178,9 +178,16 @@ def _expressions(draw, depth=3):
     return f"({draw(_expressions(depth - 1))}) {op} ({right})"
 
 
+# The float reference is only meaningful where the evaluation is well conditioned: at x = 8e-43,
+# sin(x^-1) in floats is sin(fl(1/x)), and fl(1/x) is off by ~1e26 from the exact 1/x whose sine
+# the exact walk encloses. Points within 1e-2 of zero (but not zero) are therefore left out.
+_points = st.floats(-3, 3).filter(lambda v: v == 0 or abs(v) >= 1e-2)
+
+
 @settings(max_examples=150, deadline=None)
-@given(_expressions(), st.floats(-3, 3), st.floats(-3, 3))
+@given(_expressions(), _points, _points)
 @example("sin(log((1) - (1)))", 0.0, 0.0)
+@example("exp(exp(7))", 0.0, 0.0)
 def test_exact_evaluation_encloses_the_value(text, a, b):
     """The 256-bit interval walk of the SX instructions agrees with CasADi's float value."""
     try:
@@ -188,7 +195,8 @@ def test_exact_evaluation_encloses_the_value(text, a, b):
             e = parse_expression(text, {"x": x, "y": y})
     except InputError as exc:
         # a constant piece outside its domain, e.g. log(1 - 1): refused at parse time, as it must be
-        assert "constants inside the domain" in str(exc), exc
+        # or one beyond the double range, e.g. exp(exp(7))
+        assert "constants inside the domain" in str(exc) or "double range" in str(exc), exc
         assume(False)
     p = col.symbols
     f = ca.Function("f", [x, y, p], [e])
