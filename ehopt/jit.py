@@ -1,21 +1,37 @@
-"""Compile CasADi Functions to native code, with an on-disk cache.
+"""Compile CasADi Functions to native code, with a self-healing on-disk cache.
 
 :func:`compile_functions` generates C code for a set of Functions with CasADi's code generator,
 compiles it once with the system C compiler into a shared library and loads it back with
 ``casadi.external``. Libraries are cached by a hash of the generated source, the compiler and its
-flags, so a second run (in this or any later process) pays no compile time. Without a working C
-compiler the Functions are returned as they are (CasADi's virtual machine, slower) and the result
-says so.
+flags, so a second run (in this or any later process) pays no compile time.
+
+Nothing fails silently and nothing damaged is ever loaded:
+
+* Every library is compiled into a temporary file and renamed into place; its SHA-256 checksum
+  is written beside it (``NAME.so.sha256``) *last*, so a library without a matching checksum is
+  incomplete or damaged (cut in half, emptied, overwritten). Such a library is never passed to
+  the dynamic loader (which can die with SIGBUS on a truncated file): it is recompiled once,
+  with a one-line note on stderr. A library that fails to load after a fresh compile falls back
+  to CasADi's virtual machine, with a note.
+* An unusable cache folder (``$EHOPT_CACHE_DIR`` naming a file, a read-only place, /proc, ...)
+  falls back to a private temporary cache for this process, with a note.
+* ``$CC`` naming a missing or broken compiler (or no compiler at all) falls back to the virtual
+  machine, with a note; never a traceback.
+* :class:`Compiled` says which backend runs and why (``backend``, ``cached``, ``note``), and the
+  command line's summaries print it.
 
 The cache folder is ``$EHOPT_CACHE_DIR``, else ``$XDG_CACHE_HOME/ehopt``, else ``~/.cache/ehopt``.
 """
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import os
+import shlex
 import shutil
 import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -25,18 +41,69 @@ import casadi as ca
 
 from .errors import CompileError
 
-__all__ = ["Compiled", "compile_functions", "cache_dir", "compiler"]
+__all__ = ["Compiled", "compile_functions", "cache_dir", "compiler", "usable_cache_dir"]
 
 DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared")
 
+_notes_said: set[str] = set()
+_private_cache: Path | None = None
+
+
+def _note(text: str) -> str:
+    """Print a one-line note on stderr (once per process for the same text); return it."""
+    line = " ".join(text.split())
+    if line not in _notes_said:
+        _notes_said.add(line)
+        print(f"ehopt: note: {line}", file=sys.stderr, flush=True)
+    return line
+
 
 def cache_dir() -> Path:
-    """Folder holding compiled libraries."""
+    """Folder holding compiled libraries (as configured; see :func:`usable_cache_dir`)."""
     env = os.environ.get("EHOPT_CACHE_DIR")
     if env:
         return Path(env)
     base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
     return Path(base) / "ehopt"
+
+
+def _writable(folder: Path) -> str | None:
+    """None if ``folder`` exists (or was created) and takes new files, else the reason."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        os.rmdir(tempfile.mkdtemp(prefix=".probe-", dir=folder))
+        return None
+    except OSError as exc:
+        return exc.strerror or str(exc)
+
+
+def usable_cache_dir() -> tuple[Path | None, str]:
+    """The cache folder to use and a note ('' if it is the configured one).
+
+    Falls back to a private temporary folder (one per process, removed when it exits) when
+    the configured one cannot be created or written; returns
+    ``(None, note)`` if even that fails.
+    """
+    global _private_cache
+    folder = cache_dir()
+    resolved = folder.resolve(strict=False)
+    bad = next((b for b in ("/proc", "/sys", "/dev") if str(resolved).startswith(b + "/")
+                or str(resolved) == b), None)
+    why = f"under {bad}" if bad else _writable(folder)
+    if why is None:
+        return folder, ""
+    if _private_cache is None or _writable(_private_cache) is not None:
+        try:
+            _private_cache = Path(tempfile.mkdtemp(prefix="ehopt-cache-"))
+            atexit.register(shutil.rmtree, _private_cache, True)  # private: gone with us
+        except OSError:
+            _private_cache = None
+    if _private_cache is None:
+        return None, f"cache folder {folder} is unusable ({why}) and no temporary folder works"
+    return _private_cache, (
+        f"cache folder {folder} is unusable ({why}); using the private temporary cache "
+        f"{_private_cache} (set EHOPT_CACHE_DIR to a writable folder to keep compiled code)"
+    )
 
 
 def compiler() -> str | None:
@@ -65,20 +132,94 @@ class Compiled:
         Seconds spent generating and compiling code now; 0 when found in the cache.
     library : Path or None
         The shared library loaded.
+    cached : bool
+        True when the library came from the cache (nothing compiled now).
+    note : str
+        Why the backend is not the expected one (fallbacks, recompiles); '' otherwise.
     """
 
     functions: dict
     backend: str
     compile_s: float
     library: Path | None
+    cached: bool = False
+    note: str = ""
+
+    def describe(self) -> str:
+        """One phrase for summaries: 'compiled C (cached)', 'CasADi VM (reason)', ..."""
+        if self.backend == "native":
+            how = "cached" if self.cached else f"compiled now in {self.compile_s:.3g} s"
+            return f"compiled C ({how})"
+        return "CasADi virtual machine" + (f" ({self.note})" if self.note else "")
 
 
-def _compiler_id(cc: str) -> str:
+def _compiler_id(argv: list[str]) -> str:
     try:
-        out = subprocess.run([cc, "--version"], capture_output=True, text=True, timeout=30)
-        return out.stdout.splitlines()[0] if out.stdout else cc
+        out = subprocess.run([*argv, "--version"], capture_output=True, text=True, timeout=30)
+        return out.stdout.splitlines()[0] if out.stdout else " ".join(argv)
     except (OSError, subprocess.SubprocessError):
-        return cc
+        return " ".join(argv)
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _checksum_path(library: Path) -> Path:
+    return library.with_name(library.name + ".sha256")
+
+
+def _verified(library: Path) -> str | None:
+    """None if the library matches the checksum written after it, else what is wrong."""
+    if not library.exists():
+        return "missing"
+    try:
+        expected = _checksum_path(library).read_text().strip()
+    except OSError:
+        return "no checksum beside it (incomplete write or an older ehopt)"
+    try:
+        actual = _sha256(library)
+    except OSError as exc:
+        return f"unreadable ({exc.strerror or exc})"
+    if actual != expected:
+        return f"checksum mismatch ({library.stat().st_size} bytes)"
+    return None
+
+
+def _vm(functions, reason: str, backend: str) -> Compiled:
+    """The uncompiled Functions, after a note saying why (or CompileError for "native")."""
+    if backend == "native":
+        raise CompileError(reason)
+    _note(f"{reason}; using CasADi's virtual machine (slower)")
+    return Compiled({f.name(): f for f in functions}, "vm", 0.0, None, False, reason)
+
+
+def _compile(argv, flags, source: str, library: Path) -> str | None:
+    """Compile into a temporary file, rename, write the checksum last; None or the error."""
+    folder = library.parent
+    with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
+        src = Path(tmp) / (library.stem + ".c")
+        src.write_text(source)
+        out = Path(tmp) / library.name
+        try:
+            proc = subprocess.run(
+                [*argv, *flags, str(src), "-o", str(out), "-lm"], capture_output=True, text=True
+            )
+        except OSError as exc:
+            return f"{' '.join(argv)} could not run ({exc.strerror or exc})"
+        if proc.returncode != 0 or not out.exists():
+            err = " ".join((proc.stderr or proc.stdout or "").split())[:200]
+            return f"{' '.join(argv)} failed (exit {proc.returncode}{': ' + err if err else ''})"
+        digest = _sha256(out)
+        os.replace(out, library)  # atomic: concurrent processes never see a partial file
+        ck = Path(tmp) / "checksum"
+        ck.write_text(digest + "\n")
+        os.replace(ck, _checksum_path(library))  # last: marks the library complete
+    return None
+
+
+def _load(functions, library: Path):
+    return {f.name(): ca.external(f.name(), str(library)) for f in functions}
 
 
 def compile_functions(
@@ -102,7 +243,8 @@ def compile_functions(
     use_cache : bool
         Reuse a cached library with the same hash; when False always recompile.
     backend : {"auto", "native", "vm"}
-        ``"vm"`` skips compilation; ``"native"`` fails without a compiler; ``"auto"`` falls back.
+        ``"vm"`` skips compilation; ``"native"`` raises instead of falling back; ``"auto"``
+        falls back to the virtual machine with a note on stderr.
 
     Raises
     ------
@@ -112,12 +254,21 @@ def compile_functions(
     if backend not in ("auto", "native", "vm"):
         raise ValueError(f"backend must be auto, native or vm, not {backend!r}")
     if backend == "vm":
-        return Compiled({f.name(): f for f in functions}, "vm", 0.0, None)
+        return Compiled({f.name(): f for f in functions}, "vm", 0.0, None, False, "requested")
     cc = compiler()
     if cc is None:
-        if backend == "native":
-            raise CompileError("no C compiler found (set CC or install gcc)")
-        return Compiled({f.name(): f for f in functions}, "vm", 0.0, None)
+        return _vm(functions, "no C compiler found (set CC or install gcc)", backend)
+    try:
+        argv = shlex.split(cc)
+    except ValueError:
+        argv = []
+    if not argv or shutil.which(argv[0]) is None:
+        return _vm(functions, f"compiler CC={cc!r} not found", backend)
+    folder, cache_note = usable_cache_dir()
+    if cache_note:
+        _note(cache_note)
+    if folder is None:
+        return _vm(functions, "no usable cache folder", backend)
 
     start = time.perf_counter()
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
@@ -125,26 +276,25 @@ def compile_functions(
         gen.add(f)
     source = gen.dump()
     key = hashlib.sha256(
-        "\0".join([source, _compiler_id(cc), " ".join(flags), ca.__version__]).encode()
+        "\0".join([source, _compiler_id(argv), " ".join(flags), ca.__version__]).encode()
     ).hexdigest()[:20]
-    folder = cache_dir()
     library = folder / f"{name}_{key}.so"
-    compiled_now = False
-    if not (use_cache and library.exists()):
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=folder) as tmp:
-            src = Path(tmp) / f"{name}.c"
-            src.write_text(source)
-            out = Path(tmp) / library.name
-            proc = subprocess.run(
-                [cc, *flags, str(src), "-o", str(out), "-lm"], capture_output=True, text=True
-            )
-            if proc.returncode != 0:
-                if backend == "native":
-                    raise CompileError(f"{cc} failed: {proc.stderr.strip()[:400]}")
-                return Compiled({f.name(): f for f in functions}, "vm", 0.0, None)
-            os.replace(out, library)  # atomic: concurrent processes never load a partial file
-        compiled_now = True
-    loaded = {f.name(): ca.external(f.name(), str(library)) for f in functions}
-    elapsed = time.perf_counter() - start if compiled_now else 0.0
-    return Compiled(loaded, "native", elapsed, library)
+    note = cache_note
+    if use_cache:
+        problem = _verified(library)
+        if problem is None:
+            try:
+                return Compiled(_load(functions, library), "native", 0.0, library, True, note)
+            except Exception as exc:  # noqa: BLE001 - any load failure: recompile once
+                problem = f"does not load ({' '.join(str(exc).split())[:120]})"
+        if problem != "missing":
+            note = _note(f"cached library {library} is damaged ({problem}); recompiling")
+    error = _compile(argv, flags, source, library)
+    if error is not None:
+        return _vm(functions, error, backend)
+    try:
+        loaded = _load(functions, library)
+    except Exception as exc:  # noqa: BLE001
+        msg = " ".join(str(exc).split())[:160]
+        return _vm(functions, f"freshly compiled {library} does not load ({msg})", backend)
+    return Compiled(loaded, "native", time.perf_counter() - start, library, False, note)

@@ -113,10 +113,12 @@ class Simulator:
             self._run_chunk = compiled.functions["chunk"]
             self.backend = compiled.backend
             self.compile_s = compiled.compile_s
+            self.backend_detail = compiled.describe()
         else:
             self._integrator = self._cvodes()
             self.backend = "cvodes"
             self.compile_s = 0.0
+            self.backend_detail = "CVODES (SUNDIALS via CasADi, no compiled code)"
         self._out_map = self.loop.outputs
         self.setup_s = time.perf_counter() - setup_start
 
@@ -316,6 +318,7 @@ class Simulator:
             "compile_s": self.compile_s,
             "backend": self.backend,
             "rig": rig.to_dict(),
+            "backend_detail": self.backend_detail,
         }
         return result
 

@@ -1,12 +1,21 @@
-"""Shared fixtures: one compile cache per test session, shared simulators."""
+"""Shared fixtures: one fresh compile cache per test session, shared simulators."""
 
 import os
+import shutil
 import tempfile
 
 import pytest
 
-# Tests compile small C libraries; keep them out of the user's cache but share them across tests.
-os.environ.setdefault("EHOPT_CACHE_DIR", os.path.join(tempfile.gettempdir(), "ehopt-test-cache"))
+# Tests compile small C libraries into a cache of their own, fresh for every session: the user's
+# $EHOPT_CACHE_DIR never leaks in (a damaged or stale user cache cannot make tests pass or fail),
+# every session exercises cold compiles, and the subprocess tests share the libraries (they
+# inherit the environment).
+_SESSION_CACHE = tempfile.mkdtemp(prefix="ehopt-test-cache-")
+os.environ["EHOPT_CACHE_DIR"] = _SESSION_CACHE
+
+
+def pytest_sessionfinish(session, exitstatus):
+    shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

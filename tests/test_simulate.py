@@ -110,9 +110,15 @@ def test_bad_arguments(plant, scenarios):
 
 
 def test_compile_cache_is_reused(plant):
+    import os
+
+    from ehopt.jit import cache_dir
+
+    # the session's own fresh cache, never the user's (tests/conftest.py)
+    assert os.path.basename(cache_dir()).startswith("ehopt-test-cache-")
     a = Simulator("pid", dt=1e-4)
     b = Simulator("pid", dt=1e-4)
-    assert b.compile_s == 0.0 and b.backend == "native"
+    assert b.compile_s == 0.0 and b.backend == "native" and "cached" in b.backend_detail
     assert a.backend == "native"
 
 

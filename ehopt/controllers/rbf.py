@@ -23,7 +23,6 @@ from functools import lru_cache
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import nnls
 
 from ..params import PlantParams
 from ..records import Record, quantity
@@ -173,6 +172,8 @@ def _initial_weights_cached(layout: RBFLayout, nominal: PlantParams):
     g_floor = layout.g_floor_fraction * nominal_g_reference(nominal.to_dict())
     H = basis.numeric(X)
     wf, *_ = np.linalg.lstsq(H, f2, rcond=None)
+    from scipy.optimize import nnls  # here: importing scipy.optimize costs 0.3 s per process
+
     wg, _ = nnls(H, np.maximum(g_mean - g_floor, 0.0))
     rel_f = float(np.max(np.abs(H @ wf - f2)) / np.max(np.abs(f2)))
     rel_g = float(np.max(np.abs(g_floor + H @ wg - g_mean)) / np.max(np.abs(g_mean)))
