@@ -1,17 +1,20 @@
 """Command-line interface: ``ehopt simulate | derive | reproduce | verify | report | tune``.
 
-Exit codes: 0 success (for ``verify``: certified), 1 a run failed (``verify``: refuted),
-2 bad input (one line on stderr, no traceback), 3 ``verify`` undecided.
+Exit codes (every subcommand lists its own in ``ehopt NAME --help``): 0 success (for
+``verify``: certified), 1 a run failed (``verify``: refuted), 2 bad input (one line on stderr,
+no traceback, checked before any computation, output folders included), 3 ``verify`` undecided,
+130 interrupted. Results are written as one set through :class:`ehopt.outputs.ResultFolder`.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
+from .cli_help import add_subcommand, normalise_argv
 from .errors import EhoptError, InputError
+from .outputs import ResultFolder, check_output_dir, dumps_json, provenance, write_json
 
 __all__ = ["main"]
 
@@ -31,29 +34,24 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())
 
 
-def _read_record(kind, path: str | None, default):
-    if path is None:
-        return default
-    return kind.from_toml(path, defaults=default)
-
-
 def _controller_and_gains(name: str, gains_file: str | None):
     """The controller (with an RBF layout from the file's [rbf] table, if any) and its gains."""
     from .controllers import get_controller
     from .controllers.rbf import RBFLayout
-    from .records import read_toml
+    from .records import did_you_mean, read_toml
 
     controller = get_controller(name)
     if gains_file is None:
         return controller, controller.default_gains()
-    data = read_toml(gains_file)
+    data = read_toml(gains_file, field="--gains")
     allowed = {"gains", "rbf"} if hasattr(controller, "layout") else {"gains"}
     for key in data:
         if key not in allowed:
             raise InputError(
                 f"{gains_file}: {key}",
                 data[key],
-                f"only the tables {', '.join(f'[{a}]' for a in sorted(allowed))}",
+                f"only the tables {', '.join(f'[{a}]' for a in sorted(allowed))}"
+                f"{did_you_mean(key, allowed)}",
             )
     if "rbf" in data:
         controller = type(controller)(layout=RBFLayout.from_dict(data["rbf"]))
@@ -68,7 +66,17 @@ def _simulate_args(sub) -> None:
     from .integrators import method_names
     from .scenarios import scenario_names
 
-    p = sub.add_parser("simulate", help="simulate one scenario with one controller")
+    p = add_subcommand(
+        sub,
+        "simulate",
+        "simulate one scenario with one controller and print its tracking figures",
+        example="ehopt simulate --scenario high-speed --controller rbfsmeso-corrected --out run",
+        exit_codes={
+            0: "the run completed",
+            1: "the run stopped early (a state not finite, a pressure outside [p_r, p_s]); "
+            "the part before is still written",
+        },
+    )
     p.add_argument(
         "--scenario",
         default="low-speed",
@@ -89,32 +97,51 @@ def _simulate_args(sub) -> None:
         "--dt",
         type=float,
         metavar="S",
-        help="integration step [s] (default: the controller's recommended step)",
+        help="integration step [s], <= --duration and >= 1e-9 (default: the controller's "
+        "recommended step; for cvodes the largest step, 1e-3)",
     )
     p.add_argument("--method", default="rk4", help=" | ".join(method_names()))
-    p.add_argument("--out", metavar="DIR", type=Path, help="write trajectory (.npz, .csv) and plot")
+    p.add_argument("--out", metavar="DIR", type=Path,
+                   help="write trajectory (.npz, .csv), plot(s) and summary (.json) here")
     p.add_argument("--json", action="store_true", help="print one JSON object with the results")
+    p.add_argument("--force", action="store_true",
+                   help="run even above the step (1e8) and output-memory (2 GB) budgets")
     p.set_defaults(func=_cmd_simulate)
 
 
 def _cmd_simulate(args) -> int:
+    from .integrators import get_method
     from .plotting import plot_eso, plot_tracking, save_figure
-    from .records import atomic_write_text
     from .reproduce import eso_metrics
     from .rig import load_params
+    from .runplan import check_scenario_fits, plan_run
     from .scenarios import load_scenario
     from .simulate import Simulator
 
+    # every input, output folder and budget first: nothing is built or computed before
+    out = check_output_dir(args.out) if args.out is not None else None
+    get_method(args.method)
     controller, gains = _controller_and_gains(args.controller, args.gains)
     scenario = load_scenario(args.scenario)
     params = load_params(args.params)
+    plant = params.plant
+    check_scenario_fits(plant, scenario)
+    duration = scenario.duration if args.duration is None else args.duration
     if args.dt is not None:
         dt = args.dt
     else:  # for CVODES dt is the largest step, not the step
         dt = 1e-3 if args.method == "cvodes" else controller.recommended_dt
+        if isinstance(duration, (int, float)) and 0 < duration < dt:
+            dt = duration
+    # states + outputs per sample, for the memory estimate: 61 + 15 for the RBF laws
+    plan_run(dt=dt, duration=duration, n_signals=80, force=args.force)
     sim = Simulator(controller, dt=dt, method=args.method, rig=params.rig)
-    result = sim.run(params.plant, gains, scenario, duration=args.duration, progress=True)
+    result = sim.run(plant, gains, scenario, duration=duration, progress=True)
     result.metrics.update(eso_metrics(result, scenario.load_step_start, scenario.load_sine_start))
+    prov = provenance(plant=plant, scenario=scenario, gains=gains, controller=controller.name,
+                      rig=params.rig.to_dict(), params=params.source, method=args.method,
+                      dt=result.info["dt"], duration=duration, backend=result.info["backend"])
+    result.info["provenance"] = prov
     summary = {
         "scenario": scenario.name,
         "controller": controller.name,
@@ -126,30 +153,33 @@ def _cmd_simulate(args) -> int:
         "wall_s": result.info["wall_s"],
         "compile_s": result.info["compile_s"],
         "backend": result.info["backend"],
+        "backend_detail": result.info["backend_detail"],
         "status": result.status,
         "message": result.message,
         "gains": gains.to_dict(),
         "params": params.source,
         "rig": params.rig.to_dict(),
+        "provenance": prov,
     }
-    if args.out is not None:
+    if out is not None:
         stem = f"{controller.name}-{scenario.name}"
-        result.save_npz(args.out / f"{stem}.npz")
-        result.save_csv(args.out / f"{stem}.csv")
-        save_figure(plot_tracking(result), args.out / f"{stem}.png")
-        if "eso_error_N" in result.output_names:
-            save_figure(plot_eso(result), args.out / f"{stem}-eso.png")
-        atomic_write_text(args.out / f"{stem}.json", json.dumps(summary, indent=2) + "\n")
+        with ResultFolder(out, stem) as tmp:
+            result.save_npz(tmp / f"{stem}.npz")
+            result.save_csv(tmp / f"{stem}.csv")
+            save_figure(plot_tracking(result), tmp / f"{stem}.png")
+            if "eso_error_N" in result.output_names:
+                save_figure(plot_eso(result), tmp / f"{stem}-eso.png")
+            write_json(tmp / f"{stem}.json", summary)
     if args.json:
-        print(json.dumps(summary))
+        print(dumps_json(summary))
     else:
         print(
             f"{controller.name} / {scenario.name}: max |e| = "
-            f"{1e3 * result.metrics['max_abs_error_m']:.4g} mm, rms e = "
-            f"{1e3 * result.metrics['rms_error_m']:.4g} mm, max |u| = "
+            f"{_length(result.metrics['max_abs_error_m'])}, rms e = "
+            f"{_length(result.metrics['rms_error_m'])}, max |u| = "
             f"{result.metrics['max_abs_u']:.3g} V ({result.info['steps']} steps of "
-            f"{result.info['dt']:g} s in {result.info['wall_s']:.3g} s, compile "
-            f"{result.info['compile_s']:.3g} s)"
+            f"{result.info['dt']:g} s in {result.info['wall_s']:.3g} s; backend: "
+            f"{result.info['backend_detail']})"
         )
     if not result.ok:
         print(f"ehopt simulate: {result.message}", file=sys.stderr)
@@ -157,11 +187,26 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _length(metres: float) -> str:
+    """A length in mm, or in um when sub-millimetre ('n/a' when not a number)."""
+    import math
+
+    if metres is None or not math.isfinite(metres):
+        return "n/a"
+    return f"{1e3 * metres:.4g} mm" if abs(metres) >= 1e-3 else f"{1e6 * metres:.4g} um"
+
+
 def _derive_args(sub) -> None:
     from .controllers import controller_names
     from .derive import FORMATS
 
-    p = sub.add_parser("derive", help="print or export the derived control law")
+    p = add_subcommand(
+        sub,
+        "derive",
+        "print or export the derived control law (alpha, alpha-dot, u, adaptive laws, ESO)",
+        example="ehopt derive --controller rbfsmeso-corrected --format latex --out derivation",
+        exit_codes={0: "printed or written", 1: "the derivation failed"},
+    )
     p.add_argument("--controller", default="rbfsmeso", help=" | ".join(controller_names()))
     p.add_argument("--format", default="text", help=" | ".join(FORMATS))
     p.add_argument("--out", metavar="DIR", type=Path, help="write files instead of printing")
@@ -169,31 +214,43 @@ def _derive_args(sub) -> None:
 
 
 def _cmd_derive(args) -> int:
+    from .controllers import get_controller
     from .derive import FORMATS, derive, export_derivation
 
     if args.format not in FORMATS:
         raise InputError("--format", args.format, f"one of {', '.join(FORMATS)}")
-    result = export_derivation(derive(args.controller), args.format, args.out)
-    if "text" in result:
-        sys.stdout.write(result["text"])
-    else:
-        for path in result["files"]:
-            print(path)
+    out = check_output_dir(args.out) if args.out is not None else None
+    get_controller(args.controller)
+    derivation = derive(args.controller)
+    if out is None:
+        sys.stdout.write(export_derivation(derivation, args.format, None)["text"])
+        return 0
+    with ResultFolder(out, f"derive-{args.controller}-{args.format}") as tmp:
+        files = export_derivation(derivation, args.format, tmp)["files"]
+    for path in files:
+        print(out / Path(path).name)
     return 0
 
 
 def _add_out(p) -> None:
     p.add_argument("--out", metavar="DIR", type=Path, default=Path("results"),
-                   help="output folder (default: results)")
+                   help="output folder, replaced as one set (default: results)")
 
 
 def _add_duration(p, what: str) -> None:
     p.add_argument("--duration", type=float, metavar="S",
-                   help=f"simulated time of {what} [s] (default 20; shorter only for quick checks)")
+                   help=f"simulated time of {what} [s] (default: the scenarios' 20 s; shorter "
+                   "runs are marked shortened and not compared with the paper)")
 
 
 def _reproduce_args(sub) -> None:
-    p = sub.add_parser("reproduce", help="reproduce the paper's results (table and Figs. 5-10)")
+    p = add_subcommand(
+        sub,
+        "reproduce",
+        "reproduce the paper's results (table and Figs. 5-10) for PID and both RBFSMESO laws",
+        example="ehopt reproduce --out results",
+        exit_codes={0: "every run completed", 1: "a run stopped early (named on stderr)"},
+    )
     _add_out(p)
     p.add_argument("--json", action="store_true", help="print the table as JSON")
     p.add_argument("--stiff", action="store_true",
@@ -202,20 +259,25 @@ def _reproduce_args(sub) -> None:
     p.set_defaults(func=_cmd_reproduce)
 
 
-def _cmd_reproduce(args) -> int:
-    from .reproduce import default_runs, reproduce
+def _check_duration(value) -> None:
     from .simulate import _positive
 
-    if args.duration is not None:
-        _positive("--duration", args.duration)
-    repro = reproduce(
-        args.out, runs=default_runs(stiff=args.stiff), duration=args.duration, progress=True
-    )
+    if value is not None:
+        _positive("--duration", value)
+
+
+def _cmd_reproduce(args) -> int:
+    from .reproduce import default_runs, reproduce
+
+    out = check_output_dir(args.out)
+    _check_duration(args.duration)
+    repro = reproduce(out, runs=default_runs(stiff=args.stiff), duration=args.duration,
+                      progress=True)
     if args.json:
-        print(json.dumps(repro.to_json()))
+        print(dumps_json(repro.to_json()))
     else:
         sys.stdout.write(repro.table_markdown())
-        print(f"written to {args.out}/ ({len(repro.files)} files, {repro.wall_s:.1f} s)")
+        print(f"written to {out}/ ({len(repro.files)} files, {repro.wall_s:.1f} s)")
     failed = [r for r in repro.rows if r["status"] != "ok"]
     for r in failed:
         print(
@@ -224,27 +286,43 @@ def _cmd_reproduce(args) -> int:
     return 1 if failed else 0
 
 
-def _claim_files(path: Path) -> list[Path]:
+def _claim_files(path: Path, field: str = "claims") -> list[Path]:
+    hint = (
+        " (the default 'proofs' is relative to the current folder: run in the ehopt "
+        "repository or pass --proofs DIR)"
+        if field == "--proofs"
+        else ""
+    )
     if path.is_dir():
         files = sorted(p for p in path.glob("*.toml"))
         if not files:
-            raise InputError("claims", str(path), "a folder with claim .toml files")
+            raise InputError(field, str(path), f"a folder with claim .toml files{hint}")
         return files
     if not path.exists():
-        raise InputError("claim", str(path), "an existing claim .toml file or folder")
+        raise InputError(field, str(path), f"an existing claim .toml file or folder{hint}")
     return [path]
 
 
 def _verify_args(sub) -> None:
     from .verify.check import LEVELS
 
-    p = sub.add_parser(
-        "verify", help="check Lyapunov claims (exit 0 certified, 1 refuted, 3 undecided)"
+    p = add_subcommand(
+        sub,
+        "verify",
+        "check Lyapunov claims by sampling, worst-case search or sound branch-and-bound",
+        example="ehopt verify proofs/step1-paper-eq25.toml --level sound",
+        exit_codes={
+            0: "certified (for a folder: every claim ended as its 'expect' says)",
+            1: "refuted (for a folder: a claim ended otherwise than expected)",
+            3: "undecided (budget exhausted, nothing proven or refuted)",
+        },
+        details="At level sound a certificate NAME.cert.json is written beside each claim.",
     )
     p.add_argument("claims", type=Path, help="a claim .toml file or a folder of them")
     p.add_argument("--level", default="sound", help=" | ".join(LEVELS))
     p.add_argument("--json", action="store_true", help="print one JSON object per claim")
-    p.add_argument("--max-seconds", type=float, metavar="S", help="budget of the sound level")
+    p.add_argument("--max-seconds", type=float, metavar="S",
+                   help="budget of the sound level (default: the claim's own budget)")
     p.add_argument(
         "--no-write",
         action="store_true",
@@ -271,11 +349,21 @@ def _cmd_verify(args) -> int:
 
 
 def _report_args(sub) -> None:
-    p = sub.add_parser("report", help="stability-certificate report (Markdown, HTML) with the "
-                       "reproduction table")
+    p = add_subcommand(
+        sub,
+        "report",
+        "verify every claim and write the stability-certificate report (Markdown, HTML) with "
+        "the reproduction",
+        example="ehopt report --out report",
+        exit_codes={
+            0: "every claim ended as its 'expect' says",
+            1: "a claim ended otherwise (refuted where certified was expected, ...)",
+            3: "a claim stayed undecided",
+        },
+    )
     _add_out(p)
     p.add_argument("--proofs", metavar="DIR", type=Path, default=Path("proofs"),
-                   help="folder of claims (default: proofs)")
+                   help="folder of claims, relative to the current folder (default: proofs)")
     _add_duration(p, "the reproduction")
     p.set_defaults(func=_cmd_report)
 
@@ -283,29 +371,25 @@ def _report_args(sub) -> None:
 def _cmd_report(args) -> int:
     from .report import write_report
     from .reproduce import reproduce
-    from .simulate import _positive
     from .verify.bounds import e1_bound
     from .verify.check import verify_claim
     from .verify.claims import load_claim
-    from .verify.command import writable
 
-    if args.duration is not None:
-        _positive("--duration", args.duration)
-    claims = [load_claim(f) for f in _claim_files(args.proofs)]
+    out = check_output_dir(args.out)
+    _check_duration(args.duration)
+    claims = [load_claim(f) for f in _claim_files(args.proofs, field="--proofs")]
     seen = {}
-    for claim in claims:  # output paths are checked before any work, and never shared
+    for claim in claims:  # certificates/NAME.cert.json must not be shared
         if claim.name in seen:
             raise InputError(f"{claim.path}: claim.name", claim.name,
                              f"a name no other claim has ({seen[claim.name]} has it)")
         seen[claim.name] = claim.path
-        writable(args.out / "certificates" / f"{claim.name}.cert.json")
     results = []
     for claim in claims:
         res = verify_claim(claim, "sound")
-        res.write_certificate(args.out / "certificates" / f"{claim.name}.cert.json")
         results.append(res)
         print(f"{claim.name}: {res.status}", file=sys.stderr)
-    repro = reproduce(args.out, duration=args.duration, progress=True)
+    repro = reproduce(None, duration=args.duration, progress=True)
     simulated = {}
     for row in repro.rows:
         if row["controller"] != "pid":
@@ -323,11 +407,16 @@ def _cmd_report(args) -> int:
                     "claim": res.claim.name,
                     "bound_m": bound,
                     "simulated": simulated.get(s, {}),
+                    "shortened": repro.shortened,
                 }
             )
-    files = write_report(args.out, results, repro, e1_rows)
+    with ResultFolder(out, "report") as tmp:
+        for res in results:
+            res.write_certificate(tmp / "certificates" / f"{res.claim.name}.cert.json")
+        figures = repro.write(tmp)
+        files = write_report(tmp, results, repro, e1_rows, figures=figures)
     for f in files:
-        print(f)
+        print(out / Path(f).name)
     return _outcome_code(results)
 
 
@@ -337,9 +426,40 @@ def _tune_args(sub) -> None:
     add_parser(sub)
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: ehopt's version with CasADi's and Python's (imported only when asked)."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import platform
+
+        import casadi
+
+        from . import __version__
+
+        print(f"ehopt {__version__} (CasADi {casadi.__version__}, Python "
+              f"{platform.python_version()})")
+        parser.exit(0)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="ehopt", description="Electro-hydraulic actuator control workbench.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    from .cli_help import COMMON_EXIT_CODES, HelpFormatter
+
+    parser = _Parser(
+        prog="ehopt",
+        description="Electro-hydraulic actuator control workbench: simulation, derivation, "
+        "reproduction of the paper, Lyapunov verification.",
+        epilog="example:\n  ehopt reproduce --out results\n\nexit codes: 0 success, 1 a run "
+        "failed (verify: refuted), 3 verify undecided, "
+        + ", ".join(f"{k} {v.split(' (')[0]}" for k, v in COMMON_EXIT_CODES.items())
+        + "; see 'ehopt COMMAND --help' for each command's own.",
+        formatter_class=HelpFormatter,
+    )
+    parser.add_argument("--version", action=_VersionAction, help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser,
+                                metavar="COMMAND")
     _simulate_args(sub)
     _derive_args(sub)
     _reproduce_args(sub)
@@ -353,7 +473,8 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``ehopt`` command."""
     try:
         parser = build_parser()
-        args = parser.parse_args(argv)
+        argv = sys.argv[1:] if argv is None else list(argv)
+        args = parser.parse_args(normalise_argv(argv, parser))
         return args.func(args)
     except _UsageError as exc:
         print(_one_line(exc), file=sys.stderr)
@@ -362,6 +483,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ehopt: {_one_line(exc)}", file=sys.stderr)
         return 2
     except EhoptError as exc:
+        print(f"ehopt: {_one_line(exc)}", file=sys.stderr)
+        return 1
+    except OSError as exc:  # a disk filling up, a folder removed under us: one line, exit 1
         print(f"ehopt: {_one_line(exc)}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

@@ -179,23 +179,37 @@ class Record:
         for key in data:
             if key not in valid:
                 raise InputError(
-                    cls._label(str(key)), data[key], f"no such key; valid keys: {', '.join(valid)}"
+                    cls._label(str(key)), data[key], f"no such key{did_you_mean(key, valid)}; "
+                    f"valid keys: {', '.join(valid)}"
                 )
         base = defaults.to_dict() if defaults is not None else {}
         base.update(data)
         return cls(**base)
 
     @classmethod
-    def from_toml(cls, path: str | os.PathLike, *, defaults: Self | None = None) -> Self:
-        """Read a record from a TOML file (its table ``toml_table``, or the whole file)."""
-        data = read_toml(path)
-        if cls.toml_table and cls.toml_table in data:
-            extra = [k for k in data if k != cls.toml_table]
-            if extra:
+    def from_toml(
+        cls, path: str | os.PathLike, *, defaults: Self | None = None, field: str | None = None
+    ) -> Self:
+        """Read a record from a TOML file (its table ``toml_table``, or the whole file).
+
+        ``field`` names the option the path came from (``--params``) in error messages.
+        """
+        data = read_toml(path, field=field)
+        if cls.toml_table:
+            tables = [k for k, v in data.items() if isinstance(v, dict)]
+            if cls.toml_table in data:
+                extra = [k for k in data if k != cls.toml_table]
+                if extra:
+                    raise InputError(
+                        f"{path}: {extra[0]}", data[extra[0]], f"only the table [{cls.toml_table}]"
+                    )
+                data = data[cls.toml_table]
+            elif tables:  # a misspelt table ([plnat]) is not a key of the record
                 raise InputError(
-                    f"{path}: {extra[0]}", data[extra[0]], f"only the table [{cls.toml_table}]"
+                    f"{path}: [{tables[0]}]",
+                    "a table",
+                    f"the table [{cls.toml_table}]{did_you_mean(tables[0], [cls.toml_table])}",
                 )
-            data = data[cls.toml_table]
         return cls.from_dict(data, defaults=defaults)
 
     def to_toml(self, path: str | os.PathLike | None = None) -> str:
@@ -207,13 +221,30 @@ class Record:
         return text
 
 
-def read_toml(path: str | os.PathLike) -> dict[str, Any]:
-    """Parse a TOML file, turning every failure into a one-line :class:`InputError`."""
+def did_you_mean(word: object, choices) -> str:
+    """`` (did you mean 'x'?)`` for the closest of ``choices`` (difflib), or ''."""
+    import difflib
+
+    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def read_toml(path: str | os.PathLike, *, field: str | None = None) -> dict[str, Any]:
+    """Parse a TOML file, turning every failure into a one-line :class:`InputError`.
+
+    The message names the file (and ``field``, the option it came from, when given).
+    """
+    text = os.fspath(path)
+    label = field or "TOML file"
+    if not str(text).strip():
+        raise InputError(label, text, "the path of a readable TOML file (the path is empty)")
     p = Path(path)
     try:
         raw = p.read_bytes()
     except OSError as exc:
-        raise InputError(str(path), "", f"a readable TOML file ({exc.strerror or exc})") from None
+        raise InputError(
+            label, str(text), f"a readable TOML file ({exc.strerror or exc})"
+        ) from None
     try:
         return tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError:

@@ -224,8 +224,18 @@ def _claim_section(result, images: dict, md: list, page: list) -> None:
         )
 
 
-def write_report(out: Path, results: list, reproduction=None, e1_rows: list | None = None) -> list:
-    """Write ``report.md`` and ``report.html`` (self-contained) into ``out``; return the paths."""
+def write_report(
+    out: Path,
+    results: list,
+    reproduction=None,
+    e1_rows: list | None = None,
+    figures: list | None = None,
+) -> list:
+    """Write ``report.md`` and ``report.html`` (self-contained) into ``out``; return the paths.
+
+    ``figures`` are PNG files (the reproduction's Figs. 5-10) embedded in the HTML page and
+    linked from the Markdown.
+    """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     md = [
@@ -253,6 +263,9 @@ def write_report(out: Path, results: list, reproduction=None, e1_rows: list | No
             "[mm] (law) |",
             "|---|---|---|---|",
         ]
+        if any(row.get("shortened") for row in e1_rows):
+            md += ["The simulated maxima come from a **shortened** reproduction "
+                   "(`--duration`): they do not cover the loads of the full scenarios.", ""]
         for row in e1_rows:
             sims = ", ".join(f"{1e3 * v:.4g} ({k})" for k, v in row["simulated"].items())
             md.append(
@@ -265,7 +278,9 @@ def write_report(out: Path, results: list, reproduction=None, e1_rows: list | No
         "<style>body{font-family:sans-serif;max-width:1100px;margin:auto}"
         "table{border-collapse:collapse}td,th{border:1px solid #ccc;padding:3px 6px}"
         ".certified{color:#2ca02c}.refuted{color:#d62728}.undecided{color:#ff7f0e}"
-        "img{max-width:49%;margin:2px}</style></head><body>",
+        "img{max-width:49%;margin:2px}figure{display:inline-block;width:49%;margin:0}"
+        "figure img{max-width:100%}figcaption{font-size:small;text-align:center}"
+        "</style></head><body>",
     ]
     page.append(_md_table_html(table))
     md += ["## Claims", ""]
@@ -274,9 +289,34 @@ def write_report(out: Path, results: list, reproduction=None, e1_rows: list | No
     for r in results:
         _claim_section(r, images, md, page)
     if reproduction is not None:
-        md += ["## Reproduction of the paper's results", "", reproduction.table_markdown()]
+        section = []
+        if reproduction.shortened:
+            section += ["**Shortened run** (`--duration` below the scenarios' 20 s): not "
+                        "comparable with the paper's figures, which are left out.", ""]
+        section += reproduction.table_markdown().splitlines()
+        md += ["## Reproduction of the paper's results", "", *section, ""]
         page.append("<h2>Reproduction of the paper's results</h2>")
-        page.append(_md_table_html(reproduction.table_markdown().splitlines()))
+        page.append(_md_table_html(section))
+    pngs = [Path(f) for f in (figures or []) if str(f).endswith(".png")]
+    if pngs:
+        md += ["## Figures (Figs. 5-10 of the paper, reproduced)", ""]
+        md += [f"![{f.stem}]({f.name})" for f in pngs] + [""]
+        page.append("<h2>Figures (Figs. 5-10 of the paper, reproduced)</h2><div class='figs'>")
+        for f in pngs:
+            data = base64.b64encode(f.read_bytes()).decode()
+            page.append(
+                f"<figure><img alt='{html.escape(f.stem)}' src='data:image/png;base64,{data}'>"
+                f"<figcaption>{html.escape(f.stem)}</figcaption></figure>"
+            )
+        page.append("</div>")
+    prov = getattr(reproduction, "provenance", None) or {}
+    if prov:
+        made = (f"Made by `{prov.get('command', '')}` with ehopt "
+                f"{prov.get('versions', {}).get('ehopt', '?')}, CasADi "
+                f"{prov.get('versions', {}).get('casadi', '?')} on "
+                f"{prov.get('created_utc', '?')}.")
+        md += ["", made]
+        page.append(f"<p>{html.escape(made)}</p>")
     page.append("</body></html>")
     md_path, html_path = out / "report.md", out / "report.html"
     atomic_write_text(md_path, "\n".join(md) + "\n")

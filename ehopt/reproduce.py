@@ -9,7 +9,7 @@ an explicit method) is visible as such. ``stiff=True`` simulates the paper-faith
 
 from __future__ import annotations
 
-import json
+import math
 import os
 import sys
 import time
@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .outputs import ResultFolder, check_output_dir, provenance, write_json
 from .params import PlantParams
 from .records import atomic_write_text
 from .results import SimulationResult
@@ -86,9 +87,22 @@ class Reproduction:
     rows: list[dict]
     files: list[Path] = field(default_factory=list)
     wall_s: float = 0.0
+    results: dict = field(default_factory=dict, repr=False)
+    """The SimulationResult of every (controller, scenario), for the figures."""
+    provenance: dict = field(default_factory=dict)
+
+    @property
+    def shortened(self) -> bool:
+        """True when any run was shorter than its scenario (no comparison with the paper)."""
+        return any(r.get("shortened") for r in self.rows)
 
     def table_markdown(self) -> str:
-        """The reproduction table in Markdown, beside the paper's figures."""
+        """The reproduction table in Markdown, beside the paper's figures.
+
+        Shortened runs (``--duration`` below the scenario's) are marked as such, and the
+        comparisons that do not apply to them (paper figures, ESO windows not reached) are
+        left out.
+        """
         lines = [
             "| controller | scenario | method, dt [s] | max abs e [mm] | paper [mm] | vs paper | "
             "change at dt/2 | ESO step / sine max [N] | paper ESO [N] | wall [s] |",
@@ -97,7 +111,13 @@ class Reproduction:
         for r in self.rows:
             paper = r["paper_max_abs_error_m"]
             ratio = r["max_abs_error_m"] / paper
-            verdict = "at or below" if ratio <= 1 else f"{ratio:.2f}x above"
+            verdict = (
+                f"{ratio:.2f}x above ({ratio:.3g})" if ratio > 1 else f"at or below ({ratio:.3g})"
+            )
+            paper_text = f"{1e3 * paper:.4g}"
+            if r.get("shortened"):
+                verdict = f"shortened to {r['duration']:g} of {r['scenario_duration']:g} s: n/a"
+                paper_text = "-"
             halving = r.get("halving_rel_change")
             conv = (
                 "n/a"
@@ -109,19 +129,33 @@ class Reproduction:
             eso = (
                 "-"
                 if "eso_step_max_error_N" not in r
-                else f"{r['eso_step_max_error_N']:.0f} / {r['eso_sine_max_error_N']:.0f}"
+                else f"{_newtons(r['eso_step_max_error_N'])} / "
+                f"{_newtons(r['eso_sine_max_error_N'])}"
             )
-            peso = r.get("paper_eso_N", "-")
+            peso = r.get("paper_eso_N", "-") if not r.get("shortened") else "-"
             lines.append(
                 f"| {r['controller']} | {r['scenario']} | {r['method']}, {r['dt']:g} | "
-                f"{1e3 * r['max_abs_error_m']:.4g} | {1e3 * paper:.4g} | {verdict} "
-                f"({ratio:.3g}) | {conv} | {eso} | {peso} | {r['wall_s']:.2f} |"
+                f"{1e3 * r['max_abs_error_m']:.4g} | {paper_text} | {verdict} "
+                f"| {conv} | {eso} | {peso} | {r['wall_s']:.2f} |"
             )
         return "\n".join(lines) + "\n"
+
+    def write(self, folder: str | os.PathLike, plots: bool = True) -> list[Path]:
+        """Write ``reproduction.md``, ``reproduction.json`` and the figures into ``folder``
+        (directly: :func:`reproduce` and ``ehopt report`` call it inside a ResultFolder)."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        files = _figures(self.results, folder) if plots else []
+        md = folder / "reproduction.md"
+        atomic_write_text(md, _markdown(self))
+        js = write_json(folder / "reproduction.json", self.to_json())
+        return files + [md, js]
 
     def to_json(self) -> dict:
         return {
             "rows": self.rows,
+            "shortened": self.shortened,
+            "provenance": self.provenance,
             "wall_s": self.wall_s,
             "converged_threshold": CONVERGED,
             "paper": {
@@ -133,6 +167,10 @@ class Reproduction:
                 },
             },
         }
+
+
+def _newtons(value) -> str:
+    return "n/a" if value is None or not math.isfinite(value) else f"{value:.0f}"
 
 
 def _paper_eso(scenario: str) -> str:
@@ -173,6 +211,8 @@ def reproduce(
         Print one line per run on stderr when it is a terminal.
     """
     runs = default_runs() if runs is None else runs
+    if out is not None:
+        out = check_output_dir(out)  # before minutes of simulation, not after
     plant = PlantParams()
     start = time.perf_counter()
     rows, results = [], {}
@@ -201,11 +241,13 @@ def reproduce(
                 "compile_s": sim.compile_s,
                 "steps": res.info["steps"],
                 "duration": res.info["duration"],
+                "scenario_duration": sc.duration,
+                "shortened": bool(res.info["duration"] < sc.duration - 1e-9),
                 "paper_max_abs_error_m": PAPER_FIGURES["max_abs_error_m"][(spec.paper_key, name)],
                 "gains": gains.to_dict(),
             }
             row.update(eso_metrics(res, sc.load_step_start, sc.load_sine_start))
-            if "eso_max_error_N" in row:
+            if "eso_max_error_N" in row and not row["shortened"]:
                 row["paper_eso_N"] = _paper_eso(name)
             if half is not None:
                 res_half = half.run(plant, gains, sc, duration=duration)
@@ -214,29 +256,50 @@ def reproduce(
                 row["halving_rel_change"] = float(abs(e0 - e1) / max(abs(e1), 1e-300))
             rows.append(row)
             results[(spec.controller, name)] = res
-    repro = Reproduction(rows=rows, wall_s=time.perf_counter() - start)
+    repro = Reproduction(
+        rows=rows,
+        wall_s=time.perf_counter() - start,
+        results=results,
+        provenance=provenance(
+            plant=plant,
+            scenarios={name: load_scenario(name).to_dict() for name in scenarios},
+            runs=[{"controller": r.controller, "method": r.method, "dt": r.dt} for r in runs],
+            duration=duration,
+        ),
+    )
     if out is not None:
-        folder = Path(out)
-        folder.mkdir(parents=True, exist_ok=True)
-        if plots:
-            repro.files += _figures(results, folder)
-        md = folder / "reproduction.md"
-        atomic_write_text(md, _markdown(repro))
-        js = folder / "reproduction.json"
-        atomic_write_text(js, json.dumps(repro.to_json(), indent=2) + "\n")
-        repro.files += [md, js]
+        with ResultFolder(out, "reproduce") as tmp:
+            written = repro.write(tmp, plots=plots)
+        repro.files = [Path(out) / p.name for p in written]
     return repro
 
 
 def _markdown(repro: Reproduction) -> str:
+    short = (
+        "**Shortened run** (`--duration` below the scenarios' 20 s): the figures are not "
+        "comparable with the paper's, which are therefore left out.\n\n"
+        if repro.shortened
+        else ""
+    )
+    prov = repro.provenance
+    made = (
+        f"\nMade by `{prov.get('command', '')}` with ehopt "
+        f"{prov.get('versions', {}).get('ehopt', '?')}, CasADi "
+        f"{prov.get('versions', {}).get('casadi', '?')} on {prov.get('created_utc', '?')}; "
+        "plant parameters, scenarios and gains in reproduction.json.\n"
+        if prov
+        else ""
+    )
     return (
         "# Reproduction of the paper's simulation results\n\n"
-        "Generated by `ehopt reproduce`. Paper figures from section 3 of the paper; the ESO "
+        + short
+        + "Generated by `ehopt reproduce`. Paper figures from section 3 of the paper; the ESO "
         "columns give the largest |m (d1_hat - d1)| during the step load (5-15 s) and the "
         "sinusoidal load (from 15 s). 'change at dt/2' is the relative change of the maximum "
         f"error when the step is halved (converged below {100 * CONVERGED:g} %).\n\n"
         + repro.table_markdown()
         + f"\nTotal wall time {repro.wall_s:.1f} s.\n"
+        + made
     )
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .outputs import dumps_json
 from .records import atomic_write_bytes, atomic_write_text
 
 __all__ = ["SimulationResult", "tracking_metrics"]
@@ -110,8 +111,9 @@ class SimulationResult:
             output_names=np.array(self.output_names),
             status=np.array(self.status),
             message=np.array(self.message),
-            metrics=np.array(json.dumps(self.metrics, default=_json_default)),
-            info=np.array(json.dumps(self.info, default=_json_default)),
+            # standard JSON: NaN/inf become null (other parsers reject bare NaN)
+            metrics=np.array(dumps_json(self.metrics)),
+            info=np.array(dumps_json(self.info)),
         )
         atomic_write_bytes(path, buf.getvalue())
         return Path(path)
@@ -140,10 +142,3 @@ class SimulationResult:
                 json.loads(str(data["info"])),
             )
 
-
-def _json_default(obj):
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")

@@ -135,6 +135,7 @@ class Simulator:
         self.loop = self._sampled.loop
         self.chunk = self._sampled.chunk
         self.backend, self.compile_s = self._sampled.backend, self._sampled.compile_s
+        self.backend_detail = self._sampled.backend_detail
         self._out_map = self.loop.outputs
 
     def _run_rig(self, rig: RigParams | None) -> RigParams:

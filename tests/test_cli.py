@@ -44,7 +44,8 @@ def test_simulate_out_writes_files(capsys, tmp_path):
     names = {p.name for p in (tmp_path / "o").iterdir()}
     assert {"pid-low-speed.npz", "pid-low-speed.csv", "pid-low-speed.png",
             "pid-low-speed.json"} <= names
-    assert not [n for n in names if n.startswith(".")]
+    # no temporary file left; the one hidden file records which files form which result set
+    assert [n for n in names if n.startswith(".")] == [".ehopt-sets.json"]
 
 
 @pytest.mark.parametrize("argv,needle", [

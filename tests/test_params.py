@@ -71,7 +71,7 @@ def test_unknown_key_lists_valid_keys(tmp_path):
     path.write_text("[plant]\nmas = 3.0\n")
     with pytest.raises(
         InputError,
-        match=r"plant.mas: got 3.0, expected no such key; valid keys: "
+        match=r"plant.mas: got 3.0, expected no such key \(did you mean 'mass'\?\); valid keys: "
         r"area, volume_1",
     ):
         PlantParams.from_toml(path)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from ..params import PlantParams
-from ..records import read_toml
+from ..records import read_toml, table_error
 from .params import RigParams
 
 __all__ = ["ParamSet", "PRESETS", "resolve_params", "load_params"]
@@ -55,12 +55,15 @@ def load_params(spec: str | os.PathLike | None = None) -> ParamSet:
     if spec is None:
         return ParamSet(PlantParams(), RigParams())
     path = resolve_params(spec)
-    data = read_toml(path)
+    data = read_toml(path, field="--params")
+    tables = [k for k, v in data.items() if isinstance(v, dict)]
     if not ({"plant", "rig"} & set(data)):
+        if tables:  # a misspelt [plnat] is a table, not a plant key
+            raise table_error(path, tables[0], ("plant", "rig"))
         return ParamSet(PlantParams.from_dict(data), RigParams(), str(spec))
     for key in data:
         if key not in ("plant", "rig"):
-            raise InputError(f"{path}: {key}", data[key], "only the tables [plant] and [rig]")
+            raise table_error(path, key, ("plant", "rig"))
     return ParamSet(
         PlantParams.from_dict(data.get("plant", {})),
         RigParams.from_dict(data.get("rig", {})),

@@ -92,6 +92,7 @@ class SampledChunks:
         compiled = compile_functions([self._chunk_function()], name="rig", backend=backend)
         self.run_chunk = compiled.functions["chunk"]
         self.backend, self.compile_s = compiled.backend, compiled.compile_s
+        self.backend_detail = compiled.describe()
 
     # -- building ----------------------------------------------------------------------------------
     def _sample(self) -> ca.Function:
