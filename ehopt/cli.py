@@ -38,7 +38,7 @@ def _controller_and_gains(name: str, gains_file: str | None):
     """The controller (with an RBF layout from the file's [rbf] table, if any) and its gains."""
     from .controllers import get_controller
     from .controllers.rbf import RBFLayout
-    from .records import did_you_mean, read_toml
+    from .records import read_toml, table_error
 
     controller = get_controller(name)
     if gains_file is None:
@@ -47,12 +47,7 @@ def _controller_and_gains(name: str, gains_file: str | None):
     allowed = {"gains", "rbf"} if hasattr(controller, "layout") else {"gains"}
     for key in data:
         if key not in allowed:
-            raise InputError(
-                f"{gains_file}: {key}",
-                data[key],
-                f"only the tables {', '.join(f'[{a}]' for a in sorted(allowed))}"
-                f"{did_you_mean(key, allowed)}",
-            )
+            raise table_error(gains_file, key, allowed)
     if "rbf" in data:
         controller = type(controller)(layout=RBFLayout.from_dict(data["rbf"]))
     gains = controller.gains_type.from_dict(

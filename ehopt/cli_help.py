@@ -15,6 +15,7 @@ example, its defaults in the option help (``(default: rk4)``) and its exit codes
 from __future__ import annotations
 
 import argparse
+import textwrap
 
 __all__ = [
     "COMMON_EXIT_CODES",
@@ -27,7 +28,7 @@ __all__ = [
 COMMON_EXIT_CODES = {
     2: "bad input (one line on stderr naming the option or field, the value and what is "
     "expected; nothing computed, nothing written)",
-    130: "interrupted (Ctrl-C); the previous results in --out are left intact",
+    130: "interrupted (Ctrl-C); no half-written file is left, previous results stay intact",
 }
 
 
@@ -51,7 +52,9 @@ def exit_code_text(codes: dict[int, str]) -> str:
     """The ``exit codes:`` block of an epilog, common codes included."""
     merged = {**codes, **{k: v for k, v in COMMON_EXIT_CODES.items() if k not in codes}}
     lines = ["exit codes:"]
-    lines += [f"  {code:<4} {merged[code]}" for code in sorted(merged)]
+    for code in sorted(merged):
+        lines += textwrap.wrap(merged[code], 78, initial_indent=f"  {code:<4} ",
+                               subsequent_indent=" " * 7)
     return "\n".join(lines)
 
 

@@ -205,11 +205,7 @@ class Record:
                     )
                 data = data[cls.toml_table]
             elif tables:  # a misspelt table ([plnat]) is not a key of the record
-                raise InputError(
-                    f"{path}: [{tables[0]}]",
-                    "a table",
-                    f"the table [{cls.toml_table}]{did_you_mean(tables[0], [cls.toml_table])}",
-                )
+                raise table_error(path, tables[0], [cls.toml_table])
         return cls.from_dict(data, defaults=defaults)
 
     def to_toml(self, path: str | os.PathLike | None = None) -> str:
@@ -225,8 +221,23 @@ def did_you_mean(word: object, choices) -> str:
     """`` (did you mean 'x'?)`` for the closest of ``choices`` (difflib), or ''."""
     import difflib
 
-    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.6)
+    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1, cutoff=0.5)
     return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+def table_error(path, table: str, allowed) -> InputError:
+    """The error for an unexpected top-level table, suggesting the closest allowed one."""
+    import difflib
+
+    allowed = sorted(allowed)
+    close = difflib.get_close_matches(str(table), allowed, n=1, cutoff=0.5)
+    names = ", ".join(f"[{a}]" for a in allowed)
+    return InputError(
+        str(path),
+        f"[{table}]",
+        f"only the table{'s' if len(allowed) > 1 else ''} {names}"
+        + (f" (a misspelt table name? did you mean [{close[0]}]?)" if close else ""),
+    )
 
 
 def read_toml(path: str | os.PathLike, *, field: str | None = None) -> dict[str, Any]:

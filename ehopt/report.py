@@ -49,6 +49,43 @@ def _signed_log(c: np.ndarray) -> np.ndarray:
     return np.sign(c) * np.log10(1 + np.abs(c) / ref)
 
 
+UNITS = {
+    "e1": "m",
+    "e2": "m/s",
+    "s1": "m/s",
+    "s2": "N",
+    "e3": "N",
+    "d1_tilde": "m/s^2",
+    "d2": "N/s",
+    "delta": "N/s",
+    "eps_f": "N/s",
+    "eps_g": "N/(s V)",
+    "w": "N/s",
+    "u": "V",
+}
+"""Units of the controller systems' error coordinates and inputs (see ehopt/verify/systems.py);
+weight errors: W_f N/s, W_g N/(s V). Variables of linear/expression claims have none."""
+
+
+def axis_label(name: str) -> str:
+    """``s2 [N]`` for a known variable, the bare name otherwise."""
+    unit = UNITS.get(name)
+    if unit is None and name.lower().startswith(("wf", "w_f")):
+        unit = "N/s"
+    elif unit is None and name.lower().startswith(("wg", "w_g")):
+        unit = "N/(s V)"
+    return f"{name} [{unit}]" if unit else name
+
+
+def _tidy_axes(ax) -> None:
+    """At most 5 ticks per axis, compact labels without offset or multiplier text."""
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
+
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_major_locator(MaxNLocator(nbins=5))
+        axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
+
+
 def slice_figure(problem, zoom: bool = False, n: int = 160, through=None):
     """The claim's condition over a 2-D slice; zero contour dashed, neighbourhood in green.
 
@@ -95,8 +132,9 @@ def slice_figure(problem, zoom: bool = False, n: int = 160, through=None):
         N = neigh.reshape(n, n)
         if np.nanmin(N) <= problem.level <= np.nanmax(N):
             ax.contour(A, Bm, N, levels=[problem.level], colors="g", linewidths=1.2)
-    ax.set_xlabel(problem.names[i])
-    ax.set_ylabel(problem.names[j] if j != i else "")
+    ax.set_xlabel(axis_label(problem.names[i]))
+    ax.set_ylabel(axis_label(problem.names[j]) if j != i else "")
+    _tidy_axes(ax)
     if through is not None:
         ax.plot(centre[i], centre[j], "k*", ms=12)
     ax.set_title(
@@ -109,41 +147,66 @@ def slice_figure(problem, zoom: bool = False, n: int = 160, through=None):
     return fig
 
 
-def partition_figure(problem, leaves: dict):
-    """Boxes proven (green), excluded (blue) and left open (red), projected on two variables."""
+def partition_figure(problem, leaves: dict, counterexample: dict | None = None):
+    """Boxes proven (green), excluded (blue) and left open (red), projected on two variables.
+
+    Boxes are opaque and drawn in that order, so the small excluded neighbourhood and the open
+    boxes stay visible on top and every colour on the plot is one of the legend's (translucent
+    boxes blend into colours no legend explains). Boxes narrower than 1 % of an axis are drawn
+    that wide. A refuted claim's counterexample is marked with a star.
+    """
     import matplotlib.pyplot as plt
     from matplotlib.collections import PatchCollection
-    from matplotlib.patches import Rectangle
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch, Rectangle
 
     i, j = _axes(problem)
-    fig, ax = plt.subplots(figsize=(5.2, 4.2))
+    fig, ax = plt.subplots(figsize=(5.2, 4.4))
     colours = {"proven": "#2ca02c", "excluded": "#1f77b4", "open": "#d62728"}
+    lo_j, hi_j = problem.lo[j], problem.hi[j]
+    hi_j = hi_j if hi_j > lo_j else lo_j + 1
+    span_i, span_j = problem.hi[i] - problem.lo[i], hi_j - lo_j
+    handles = []
     for kind, colour in colours.items():
         if kind not in leaves:
             continue
         lo, hi = leaves[kind]
-        rects = [
-            Rectangle((lo[i, k], lo[j, k]), hi[i, k] - lo[i, k], max(hi[j, k] - lo[j, k], 1e-300))
-            for k in range(lo.shape[1])
-        ]
-        ax.add_collection(
-            PatchCollection(rects, facecolor=colour, edgecolor="k", lw=0.1, alpha=0.5, label=kind)
-        )
+        rects = []
+        for k in range(lo.shape[1]):
+            w = max(hi[i, k] - lo[i, k], 0.01 * span_i)
+            h = max(hi[j, k] - lo[j, k], 0.01 * span_j)
+            cx, cy = 0.5 * (lo[i, k] + hi[i, k]), 0.5 * (lo[j, k] + hi[j, k])
+            rects.append(Rectangle((cx - w / 2, cy - h / 2), w, h))
+        ax.add_collection(PatchCollection(rects, facecolor=colour, edgecolor="none"))
+        handles.append(Patch(color=colour, label=f"{kind} ({lo.shape[1]})"))
+    if counterexample and "point" in counterexample:
+        pt = counterexample["point"]
+        xi, yj = pt.get(problem.names[i]), pt.get(problem.names[j])
+        if xi is not None and yj is not None:
+            ax.plot(xi, yj, marker="*", color="k", mec="w", ms=16, ls="none", clip_on=False,
+                    zorder=5)
+            handles.append(Line2D([], [], marker="*", color="k", ms=10, ls="none",
+                                  label="counterexample"))
+    handles.append(Patch(facecolor="white", edgecolor="0.4",
+                         label="none drawn"))
     ax.set_xlim(problem.lo[i], problem.hi[i])
-    lo_j, hi_j = problem.lo[j], problem.hi[j]
-    ax.set_ylim(lo_j, hi_j if hi_j > lo_j else lo_j + 1)
-    ax.set_xlabel(problem.names[i])
-    ax.set_ylabel(problem.names[j] if j != i else "")
-    ax.set_title("partition: proven / excluded / open")
-    from matplotlib.patches import Patch
-
-    ax.legend(
-        handles=[Patch(color=c, label=k) for k, c in colours.items() if k in leaves],
-        loc="upper right",
-        fontsize=8,
-    )
+    ax.set_ylim(lo_j, hi_j)
+    ax.set_xlabel(axis_label(problem.names[i]))
+    ax.set_ylabel(axis_label(problem.names[j]) if j != i else "")
+    _tidy_axes(ax)
+    ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=3,
+              fontsize=8, frameon=False, borderaxespad=0.2)
+    fig.suptitle("partition of the box, projected (boxes sampled; white: none drawn)",
+                 fontsize=9)
     fig.tight_layout()
     return fig
+
+
+def _plain_formatter():
+    """Tick labels as full numbers with enough digits to tell neighbours apart."""
+    from matplotlib.ticker import FuncFormatter
+
+    return FuncFormatter(lambda v, _: f"{v:.7g}")
 
 
 def _replay_figure(cex: dict):
@@ -156,7 +219,13 @@ def _replay_figure(cex: dict):
         ax.plot(rep["t"], rep["claimed_envelope"], "k--", label="claimed bound")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("V")
-    ax.legend()
+    ax.ticklabel_format(useOffset=False)  # '1e-5 + 1.25e-1' above the axis reads as noise
+    ax.yaxis.set_major_formatter(_plain_formatter())
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(nbins=5))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
+    ax.legend(loc="best")
     ax.set_title("replay from the counterexample (inputs held)")
     fig.tight_layout()
     return fig
@@ -213,7 +282,7 @@ def _claim_section(result, images: dict, md: list, page: list) -> None:
         if p.strict and p.level > 0:
             imgs.append(slice_figure(p, zoom=True, through=through))
         if result.leaves:
-            imgs.append(partition_figure(p, result.leaves))
+            imgs.append(partition_figure(p, result.leaves, result.counterexample))
     if result.counterexample:
         imgs.append(_replay_figure(result.counterexample))
     for k, fig in enumerate(imgs):
