@@ -106,7 +106,6 @@ def _simulate_args(sub) -> None:
 
 def _cmd_simulate(args) -> int:
     from .integrators import get_method
-    from .plotting import plot_eso, plot_tracking, save_figure
     from .reproduce import eso_metrics
     from .rig import load_params
     from .runplan import check_scenario_fits, plan_run
@@ -158,6 +157,8 @@ def _cmd_simulate(args) -> int:
     }
     if out is not None:
         stem = f"{controller.name}-{scenario.name}"
+        from .plotting import plot_eso, plot_tracking, save_figure  # matplotlib: 0.3 s
+
         with ResultFolder(out, stem) as tmp:
             result.save_npz(tmp / f"{stem}.npz")
             result.save_csv(tmp / f"{stem}.csv")
@@ -298,9 +299,12 @@ def _claim_files(path: Path, field: str = "claims") -> list[Path]:
     return [path]
 
 
-def _verify_args(sub) -> None:
-    from .verify.check import LEVELS
+LEVELS = ("sample", "search", "sound")
+"""Verification levels (``ehopt.verify.check.LEVELS``; a test keeps the two equal). Listed here
+so that building the parser does not import the verifier (0.7 s for every command)."""
 
+
+def _verify_args(sub) -> None:
     p = add_subcommand(
         sub,
         "verify",

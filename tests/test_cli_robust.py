@@ -1,0 +1,244 @@
+"""The command line as a user meets it (issue 10): run as `python -m ehopt ...` in subprocesses.
+
+Bad input exits 2 with one line before anything is compiled or written; output folders are
+checked first; result sets are consistent, traceable, standard JSON and follow the umask; short
+runs say so; help shows defaults, an example and exit codes.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def ehopt(*argv, cwd=None, env=None, umask=None, timeout=300):
+    """Run ``python -m ehopt ARGV`` with this tree first on the path."""
+    full = os.environ.copy()
+    full["PYTHONPATH"] = os.pathsep.join([str(ROOT), full.get("PYTHONPATH", "")]).rstrip(
+        os.pathsep
+    )
+    full.update(env or {})
+    pre = (lambda: os.umask(umask)) if umask is not None else None
+    return subprocess.run(
+        [sys.executable, "-m", "ehopt", *map(str, argv)],
+        capture_output=True, text=True, cwd=cwd, env=full, timeout=timeout, preexec_fn=pre,
+    )
+
+
+@pytest.fixture
+def files(tmp_path):
+    """Input files for the bad-input cases."""
+    (tmp_path / "a-file").write_text("x")
+    toml = {
+        "plnat.toml": "[plnat]\nmass = 3.0\n",
+        "mas.toml": "[plant]\nmas = 3.0\n",
+        "gians.toml": "[gians]\nkp = 1.0\n",
+        "big-amplitude.toml": "[scenario]\namplitude = 0.5\n",
+    }
+    for name, text in toml.items():
+        (tmp_path / name).write_text(text)
+    return tmp_path
+
+
+BAD = [
+    # (argv with {d} for the files folder, text the one line must contain)
+    (["simulate", "--dt", "5", "--duration", "0.1", "--method", "cvodes"],
+     "--dt: got 5.0, expected a step <= --duration = 0.1 s"),
+    (["simulate", "--dt", "1e-300"], "--dt: got 1e-300, expected a step >= 1e-09 s"),
+    (["simulate", "--dt", "-1e-4"], "--dt: got -0.0001, expected a finite number > 0 s"),
+    (["simulate", "--dt=-1e-4"], "--dt: got -0.0001, expected a finite number > 0 s"),
+    (["simulate", "--duration", "1e6"], "expected at most 1e+08 steps"),
+    (["simulate", "--duration", "1e5", "--dt", "1e-3"], "expected outputs within 2 GB"),
+    (["simulate", "--scenario", "{d}/big-amplitude.toml"],
+     "scenario.amplitude: got 0.5, expected an amplitude below the plant's stroke"),
+    (["simulate", "--out", "{d}/a-file"], "--out: got '{d}/a-file', expected a folder"),
+    (["simulate", "--out", "{d}/a-file/sub"], "is a file, not a folder"),
+    (["simulate", "--out", "/proc/ehopt-out"], "--out: got '/proc/ehopt-out', expected a folder "
+     "outside /proc"),
+    (["reproduce", "--out", "/sys/ehopt-out"], "expected a folder outside /sys"),
+    (["report", "--out", "{d}/a-file", "--proofs", str(ROOT / "proofs")],
+     "--out: got '{d}/a-file'"),
+    (["derive", "--out", "{d}/a-file"], "--out: got '{d}/a-file'"),
+    (["simulate", "--params", ""], "--params: got '', expected the path of a readable TOML"),
+    (["simulate", "--params", "{d}/missing.toml"],
+     "--params: got '{d}/missing.toml', expected a readable TOML file"),
+    (["simulate", "--params", "{d}/plnat.toml"],
+     "got '[plnat]', expected only the table [plant] (a misspelt table name? did you mean "
+     "[plant]?)"),
+    (["simulate", "--params", "{d}/mas.toml"],
+     "plant.mas: got 3.0, expected no such key (did you mean 'mass'?)"),
+    (["simulate", "--gains", "{d}/gians.toml"], "did you mean [gains]?"),
+    (["report", "--out", "{d}/out"], "--proofs: got 'proofs'"),
+    (["verify", "{d}/none.toml"], "claims: got '{d}/none.toml'"),
+]
+
+
+@pytest.mark.parametrize("argv,needle", BAD, ids=[" ".join(a)[:50] for a, _ in BAD])
+def test_bad_input_is_one_line_exit_2_before_any_work(files, tmp_path, argv, needle):
+    cache = tmp_path / "cache"
+    argv = [a.replace("{d}", str(files)) for a in argv]
+    # cwd = the files folder: no proofs/ there, so `report` must name --proofs
+    proc = ehopt(*argv, cwd=files, env={"EHOPT_CACHE_DIR": str(cache)})
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert needle.replace("{d}", str(files)) in lines[0]
+    assert not cache.exists()  # refused before anything was compiled
+    assert not (files / "out").exists() and proc.stdout == ""
+
+
+def test_negative_number_after_an_option_reads_like_equals():
+    a = ehopt("simulate", "--dt", "-1e-4")
+    b = ehopt("simulate", "--dt=-1e-4")
+    assert a.returncode == b.returncode == 2 and a.stderr == b.stderr
+
+
+def test_cli_levels_match_the_verifier():
+    from ehopt import cli
+    from ehopt.verify.check import LEVELS
+
+    assert tuple(cli.LEVELS) == tuple(LEVELS)
+
+
+def test_version():
+    proc = ehopt("--version")
+    assert proc.returncode == 0
+    assert proc.stdout.startswith("ehopt 0.1.0 (CasADi ") and "Python" in proc.stdout
+
+
+@pytest.mark.parametrize(
+    "command,defaults",
+    [
+        ("simulate", ["(default: low-speed)", "(default: pid)", "(default: rk4)"]),
+        ("derive", ["(default: rbfsmeso)", "(default: text)"]),
+        ("reproduce", ["(default: results)"]),
+        ("verify", ["(default: sound)", "default: the claim's own budget"]),
+        ("report", ["(default: results)", "(default: proofs)"]),
+    ],
+)
+def test_help_shows_description_defaults_example_and_exit_codes(command, defaults):
+    proc = ehopt(command, "--help")
+    assert proc.returncode == 0
+    text = " ".join(proc.stdout.split())
+    for d in defaults:
+        assert d in text, d
+    assert f"example: ehopt {command}" in text
+    assert "exit codes: 0 " in text and " 2 bad input" in text and " 130 interrupted" in text
+    description = proc.stdout.split("\n\n")[1]
+    assert description.strip().endswith(".") and len(description.strip().splitlines()) <= 2
+
+
+def test_broken_compiler_is_a_note_and_the_summary_names_the_backend(tmp_path):
+    proc = ehopt("simulate", "--duration", "0.01", env={"CC": "false"})
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "virtual machine" in proc.stderr
+    assert "backend: CasADi virtual machine (false failed" in proc.stdout
+
+
+def test_result_set_is_traceable_standard_json_with_the_umask(tmp_path):
+    out = tmp_path / "run"
+    proc = ehopt("simulate", "--controller", "rbfsmeso-corrected", "--duration", "0.01",
+                 "--out", out, "--json", umask=0o022)
+    assert proc.returncode == 0, proc.stderr
+    assert "NaN" not in proc.stdout and "Infinity" not in proc.stdout
+    summary = json.loads(proc.stdout)
+    assert summary["eso_step_max_error_N"] is None  # the step load starts at 5 s
+    stem = "rbfsmeso-corrected-low-speed"
+    written = json.loads((out / f"{stem}.json").read_text())
+    prov = written["provenance"]
+    assert prov["command"].startswith("ehopt simulate --controller rbfsmeso-corrected")
+    assert {"ehopt", "casadi"} <= set(prov["versions"])
+    assert prov["plant"]["bulk_modulus"] > 0 and prov["scenario"]["name"] == "low-speed"
+    assert prov["gains"]["K1"] == summary["gains"]["K1"]
+    from ehopt.results import SimulationResult
+
+    info = SimulationResult.load_npz(out / f"{stem}.npz").info
+    assert info["provenance"]["plant"] == prov["plant"]
+    for f in out.iterdir():
+        assert f.stat().st_mode & 0o777 == 0o644, f
+    assert out.stat().st_mode & 0o777 == 0o755
+
+
+def test_rerun_replaces_its_own_set_and_keeps_others(tmp_path):
+    out = tmp_path / "run"
+    assert ehopt("simulate", "--duration", "0.01", "--out", out).returncode == 0
+    # pretend the set had one more file last time, and another set shares the folder
+    manifest = json.loads((out / ".ehopt-sets.json").read_text())
+    manifest["sets"]["pid-low-speed"].append("pid-low-speed-stale.png")
+    manifest["sets"]["other"] = ["other.txt"]
+    (out / ".ehopt-sets.json").write_text(json.dumps(manifest))
+    (out / "pid-low-speed-stale.png").write_text("old")
+    (out / "other.txt").write_text("kept")
+    (out / "notes.txt").write_text("a file of nobody's set is kept too")
+    assert ehopt("simulate", "--duration", "0.01", "--out", out).returncode == 0
+    names = {p.name for p in out.iterdir()}
+    assert "pid-low-speed-stale.png" not in names
+    assert {"pid-low-speed.npz", "pid-low-speed.csv", "other.txt", "notes.txt"} <= names
+    sets = json.loads((out / ".ehopt-sets.json").read_text())["sets"]
+    assert sets["other"] == ["other.txt"] and "pid-low-speed-stale.png" not in sets["pid-low-speed"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+def test_interrupted_run_leaves_the_previous_set_intact(tmp_path):
+    out = tmp_path / "run"
+    assert ehopt("simulate", "--duration", "0.01", "--out", out).returncode == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    env = os.environ.copy()
+    env["PYTHONPATH"] = str(ROOT)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "ehopt", "simulate", "--duration", "20", "--dt", "1e-6",
+         "--out", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    # interrupt once it is simulating: imports and building take ~0.5 s of CPU, the 2e7 steps
+    # several seconds (gcc runs in a child, not counted)
+    deadline = time.monotonic() + 120
+    while _cpu_seconds(proc.pid) < 1.5 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no temporary folder left
+
+
+def test_short_reproduction_says_so_and_compares_nothing(tmp_path):
+    proc = ehopt("reproduce", "--duration", "0.05", "--out", tmp_path / "r")
+    assert proc.returncode == 0, proc.stderr
+    table = proc.stdout
+    assert "nan" not in table.lower() and "at or below" not in table and "x above" not in table
+    assert table.count("shortened to 0.05 of 20 s") == 6
+    md = (tmp_path / "r" / "reproduction.md").read_text()
+    assert "**Shortened run**" in md and "Made by `ehopt reproduce" in md
+    data = json.loads((tmp_path / "r" / "reproduction.json").read_text())
+    assert data["shortened"] is True and all(r["shortened"] for r in data["rows"])
+    assert data["provenance"]["plant"]["mass"] > 0
+
+
+def test_short_report_embeds_the_figures_and_says_shortened(tmp_path):
+    proofs = tmp_path / "proofs"
+    proofs.mkdir()
+    (proofs / "c.toml").write_text((ROOT / "proofs" / "step1-paper-eq25.toml").read_text())
+    proc = ehopt("report", "--out", tmp_path / "rep", "--proofs", proofs, "--duration", "0.05")
+    assert proc.returncode == 0, proc.stderr
+    page = (tmp_path / "rep" / "report.html").read_text()
+    md = (tmp_path / "rep" / "report.md").read_text()
+    for fig in ("fig5_pid_low-speed", "fig8_pid_high-speed", "fig7_eso_low-speed",
+                "fig10_eso_high-speed"):
+        assert f"<img alt='{fig}' src='data:image/png;base64," in page
+        assert f"]({fig}.png)" in md
+    assert "Shortened run" in md and "nan" not in md.lower()
+    assert "s1 [m/s]" not in md  # units live in the plots, not the text
