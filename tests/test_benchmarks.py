@@ -59,6 +59,13 @@ def test_numpy_model_agrees_with_ehopt(short_run):
     assert check["numpy_vs_ehopt_max_abs_dy_um"] < 5.0
     assert check["reference_vs_ehopt_dt1e-5_max_abs_dy_um"] < 5.0
     assert data["pid"]["runs"]["ehopt_rk4_dt1e-4"]["max_abs_dy_um"] < 5.0
+    # the right-hand sides agree pointwise along the reference trajectory (measured <= 4e-13
+    # relative to each derivative's peak; a 1 % parameter error gives ~1e-2); the full 20-s
+    # trajectory comparison is tests/test_accuracy.py
+    rel = check["rhs_max_rel_diff"]
+    assert len(rel) == 5, rel  # every state of the PID loop
+    assert check["rhs_points"] > 1000
+    assert all(value <= 1e-11 for value in rel.values()), rel
 
 
 def test_markdown_is_written_and_printed(short_run):

@@ -1,6 +1,7 @@
 """ehopt reproduce: the pipeline in a short mode, and the paper's targets over the full 20 s."""
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -29,12 +30,53 @@ def test_short_pipeline_writes_table_json_and_figures(tmp_path):
     assert md.count("\n| ") == 7  # header + 6 rows
 
 
-def test_pid_lands_near_the_paper_and_the_corrected_law_beats_it(tmp_path):
-    """Full 20 s runs: the calibrated PID within 1.25x of 0.42 / 2.8 mm; the corrected RBFSMESO
-    at or below 0.006 / 0.0087 mm, and its ESO below the paper's 50 / 120 / 666 N."""
+@pytest.fixture(scope="module")
+def full_rows():
+    """Full 20-s reproduction rows of PID and the corrected law (no halving, no plots)."""
     runs = [r for r in default_runs() if r.controller != "rbfsmeso"]
     repro = reproduce(None, runs=runs, halving=False, plots=False)
-    rows = {(r["controller"], r["scenario"]): r for r in repro.rows}
+    return {(r["controller"], r["scenario"]): r for r in repro.rows}
+
+
+def _readme_rows() -> dict:
+    """The README's reproduction table: (controller, scenario) -> cells."""
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    section = text.split("### Reproduction of the paper", 1)[1].split("\n\n*", 1)[0]
+    rows = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) >= 8 and cells[2].startswith(("rk4", "cvodes")):
+            rows[(cells[0].split(" ")[0], cells[1])] = cells
+    return rows
+
+
+def test_readme_reproduction_table_is_current(full_rows):
+    """The README's max-error and ESO columns for PID and the corrected law, as `ehopt
+    reproduce` prints them (the paper-faithful rows: the slow test below)."""
+    readme = _readme_rows()
+    assert len(readme) == 6
+    for (ctrl, scen), row in full_rows.items():
+        cells = readme[(ctrl, scen)]
+        assert cells[3] == f"{1e3 * row['max_abs_error_m']:.4g}", (ctrl, scen, cells[3])
+        if "eso_step_max_error_N" in row:
+            eso = f"{row['eso_step_max_error_N']:.0f} / {row['eso_sine_max_error_N']:.0f}"
+            assert cells[7] == eso, (ctrl, scen, cells[7], eso)
+
+
+@pytest.mark.slow
+def test_readme_paper_faithful_rows_are_current():
+    readme = _readme_rows()
+    repro = reproduce(None, runs=[RunSpec("rbfsmeso", "rk4", 5e-6)], plots=False)
+    for row in repro.rows:
+        cells = readme[("rbfsmeso", row["scenario"])]
+        assert cells[3] == f"{1e3 * row['max_abs_error_m']:.4g}"
+        assert cells[6] == f"{100 * row['halving_rel_change']:.2g} % (not converged)"
+
+
+def test_pid_lands_near_the_paper_and_the_corrected_law_beats_it(full_rows):
+    """Full 20 s runs: the calibrated PID within 1.25x of 0.42 / 2.8 mm; the corrected RBFSMESO
+    at or below 0.006 / 0.0087 mm, and its ESO below the paper's 50 / 120 / 666 N."""
+    rows = full_rows
     for scen in ("low-speed", "high-speed"):
         pid = rows[("pid", scen)]
         ratio = pid["max_abs_error_m"] / PAPER_FIGURES["max_abs_error_m"][("pid", scen)]
