@@ -252,21 +252,39 @@ def _reproduce_args(sub) -> None:
     p.add_argument("--stiff", action="store_true",
                    help="simulate the paper-faithful law with CVODES (slow, minutes)")
     _add_duration(p, "each run")
+    _add_force(p)
     p.set_defaults(func=_cmd_reproduce)
 
 
-def _check_duration(value) -> None:
+def _check_runs(duration, force: bool, stiff: bool = False) -> None:
+    """``--duration`` of reproduce/report: positive, at least every run's step, in budget."""
+    from .reproduce import default_runs
+    from .runplan import plan_run
     from .simulate import _positive
 
-    if value is not None:
-        _positive("--duration", value)
+    if duration is None:
+        duration = 20.0
+    _positive("--duration", duration)
+    runs = default_runs(stiff=stiff)
+    largest = max(r.dt for r in runs)
+    if duration < largest:
+        raise InputError("--duration", duration, f"at least the runs' largest step {largest:g} s")
+    for r in runs:  # halving doubles the steps of the fixed-step runs
+        steps_dt = r.dt / 2 if r.method != "cvodes" else r.dt
+        plan_run(dt=steps_dt, duration=duration, n_signals=70, force=force,
+                 dt_field=f"step of {r.controller}")
+
+
+def _add_force(p) -> None:
+    p.add_argument("--force", action="store_true",
+                   help="run even above the step (1e8 per run) and output-memory (2 GB) budgets")
 
 
 def _cmd_reproduce(args) -> int:
     from .reproduce import default_runs, reproduce
 
     out = check_output_dir(args.out)
-    _check_duration(args.duration)
+    _check_runs(args.duration, args.force, args.stiff)
     repro = reproduce(out, runs=default_runs(stiff=args.stiff), duration=args.duration,
                       progress=True)
     if args.json:
@@ -364,6 +382,7 @@ def _report_args(sub) -> None:
     p.add_argument("--proofs", metavar="DIR", type=Path, default=Path("proofs"),
                    help="folder of claims, relative to the current folder (default: proofs)")
     _add_duration(p, "the reproduction")
+    _add_force(p)
     p.set_defaults(func=_cmd_report)
 
 
@@ -375,7 +394,7 @@ def _cmd_report(args) -> int:
     from .verify.claims import load_claim
 
     out = check_output_dir(args.out)
-    _check_duration(args.duration)
+    _check_runs(args.duration, args.force)
     claims = [load_claim(f) for f in _claim_files(args.proofs, field="--proofs")]
     seen = {}
     for claim in claims:  # certificates/NAME.cert.json must not be shared

@@ -56,6 +56,9 @@ BAD = [
     (["simulate", "--dt=-1e-4"], "--dt: got -0.0001, expected a finite number > 0 s"),
     (["simulate", "--duration", "1e6"], "expected at most 1e+08 steps"),
     (["simulate", "--duration", "1e5", "--dt", "1e-3"], "expected outputs within 2 GB"),
+    (["reproduce", "--duration", "1e-5"], "--duration: got 1e-05, expected at least the runs' "
+     "largest step 0.0001 s"),
+    (["reproduce", "--duration", "1e4"], "pass --force to run it"),
     (["simulate", "--scenario", "{d}/big-amplitude.toml"],
      "scenario.amplitude: got 0.5, expected an amplitude below the plant's stroke"),
     (["simulate", "--out", "{d}/a-file"], "--out: got '{d}/a-file', expected a folder"),
