@@ -166,6 +166,10 @@ def partition_figure(problem, leaves: dict, counterexample: dict | None = None):
     lo_j, hi_j = problem.lo[j], problem.hi[j]
     hi_j = hi_j if hi_j > lo_j else lo_j + 1
     span_i, span_j = problem.hi[i] - problem.lo[i], hi_j - lo_j
+    # An input the condition is monotone in is collapsed to its worst face before a box is
+    # proven (verify/bnb.py), so leaves are flat in it although they hold over its whole range:
+    # with an input on the vertical axis (claims with one state) boxes are drawn across it.
+    across_j = j >= problem.n_states
     handles = []
     for kind, colour in colours.items():
         if kind not in leaves:
@@ -174,8 +178,12 @@ def partition_figure(problem, leaves: dict, counterexample: dict | None = None):
         rects = []
         for k in range(lo.shape[1]):
             w = max(hi[i, k] - lo[i, k], 0.01 * span_i)
-            h = max(hi[j, k] - lo[j, k], 0.01 * span_j)
-            cx, cy = 0.5 * (lo[i, k] + hi[i, k]), 0.5 * (lo[j, k] + hi[j, k])
+            cx = 0.5 * (lo[i, k] + hi[i, k])
+            if across_j:
+                cy, h = 0.5 * (lo_j + hi_j), span_j
+            else:
+                h = max(hi[j, k] - lo[j, k], 0.01 * span_j)
+                cy = 0.5 * (lo[j, k] + hi[j, k])
             rects.append(Rectangle((cx - w / 2, cy - h / 2), w, h))
         ax.add_collection(PatchCollection(rects, facecolor=colour, edgecolor="none"))
         handles.append(Patch(color=colour, label=f"{kind} ({lo.shape[1]})"))
@@ -192,7 +200,8 @@ def partition_figure(problem, leaves: dict, counterexample: dict | None = None):
     ax.set_xlim(problem.lo[i], problem.hi[i])
     ax.set_ylim(lo_j, hi_j)
     ax.set_xlabel(axis_label(problem.names[i]))
-    ax.set_ylabel(axis_label(problem.names[j]) if j != i else "")
+    ax.set_ylabel((axis_label(problem.names[j]) + (" (input: boxes drawn across)"
+                                                    if across_j else "")) if j != i else "")
     _tidy_axes(ax)
     ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.0), ncol=3,
               fontsize=8, frameon=False, borderaxespad=0.2)
@@ -202,29 +211,22 @@ def partition_figure(problem, leaves: dict, counterexample: dict | None = None):
     return fig
 
 
-def _plain_formatter():
-    """Tick labels as full numbers with enough digits to tell neighbours apart."""
-    from matplotlib.ticker import FuncFormatter
-
-    return FuncFormatter(lambda v, _: f"{v:.7g}")
-
-
 def _replay_figure(cex: dict):
     import matplotlib.pyplot as plt
 
     rep = cex["replay"]
     fig, ax = plt.subplots(figsize=(5.2, 3.2))
-    ax.plot(rep["t"], rep["V"], "r", label="V along the replay")
+    V = np.asarray(rep["V"], dtype=float)
+    v0 = float(V[0]) if V.size else 0.0
+    # V changes by parts in 1e8 of its size along a short replay: plot the change, and say from
+    # what, instead of matplotlib's offset notation (or tick labels that all read the same)
+    ax.plot(rep["t"], V - v0, "r", label="V - V(0) along the replay")
     if "claimed_envelope" in rep:
-        ax.plot(rep["t"], rep["claimed_envelope"], "k--", label="claimed bound")
+        ax.plot(rep["t"], np.asarray(rep["claimed_envelope"], dtype=float) - v0, "k--",
+                label="claimed bound - V(0)")
     ax.set_xlabel("t [s]")
-    ax.set_ylabel("V")
-    ax.ticklabel_format(useOffset=False)  # '1e-5 + 1.25e-1' above the axis reads as noise
-    ax.yaxis.set_major_formatter(_plain_formatter())
-    from matplotlib.ticker import FuncFormatter, MaxNLocator
-
-    ax.xaxis.set_major_locator(MaxNLocator(nbins=5))
-    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
+    ax.set_ylabel(f"V - V(0),  V(0) = {v0:.7g}", fontsize=8)
+    _tidy_axes(ax)
     ax.legend(loc="best")
     ax.set_title("replay from the counterexample (inputs held)")
     fig.tight_layout()
