@@ -82,7 +82,7 @@ def test_malformed_and_invalid_toml(capsys, tmp_path):
     extra = tmp_path / "gains.toml"
     extra.write_text("[gains]\nkp = 1.0\n[rbf]\nnodes_force = 3\n")
     code, _, err = run(capsys, "simulate", "--gains", str(extra))
-    assert code == 2 and "only the tables [gains]" in err
+    assert code == 2 and "only the table [gains]" in err
 
 
 def test_failed_simulation_exits_1(capsys, tmp_path):
