@@ -69,12 +69,12 @@ BAD = [
     (["report", "--out", "{d}/a-file", "--proofs", str(ROOT / "proofs")],
      "--out: got '{d}/a-file'"),
     (["derive", "--out", "{d}/a-file"], "--out: got '{d}/a-file'"),
-    (["simulate", "--params", ""], "--params: got '', expected the path of a readable TOML"),
+    (["simulate", "--params", ""], "--params: got '', expected a TOML file or a preset name"),
     (["simulate", "--params", "{d}/missing.toml"],
      "--params: got '{d}/missing.toml', expected a readable TOML file"),
     (["simulate", "--params", "{d}/plnat.toml"],
-     "got '[plnat]', expected only the table [plant] (a misspelt table name? did you mean "
-     "[plant]?)"),
+     "got '[plnat]', expected only the tables [plant], [rig] (a misspelt table name? did you "
+     "mean [plant]?)"),
     (["simulate", "--params", "{d}/mas.toml"],
      "plant.mas: got 3.0, expected no such key (did you mean 'mass'?)"),
     (["simulate", "--gains", "{d}/gians.toml"], "did you mean [gains]?"),

@@ -36,6 +36,9 @@ class ParamSet:
 def resolve_params(spec: str | os.PathLike) -> Path:
     """Path of a params file given by path or by preset name (``"rig"``)."""
     text = str(spec)
+    if not text.strip():  # Path("") is the current folder, which exists
+        raise InputError("--params", text, f"a TOML file or a preset name "
+                         f"({', '.join(sorted(PRESETS))}); the path is empty")
     path = Path(text)
     if text.endswith(".toml") or path.exists():
         return path
