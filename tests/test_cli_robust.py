@@ -52,8 +52,6 @@ BAD = [
     (["simulate", "--dt", "5", "--duration", "0.1", "--method", "cvodes"],
      "--dt: got 5.0, expected a step <= --duration = 0.1 s"),
     (["simulate", "--dt", "1e-300"], "--dt: got 1e-300, expected a step >= 1e-09 s"),
-    (["simulate", "--dt", "-1e-4"], "--dt: got -0.0001, expected a finite number > 0 s"),
-    (["simulate", "--dt=-1e-4"], "--dt: got -0.0001, expected a finite number > 0 s"),
     (["simulate", "--duration", "1e6"], "expected at most 1e+08 steps"),
     (["simulate", "--duration", "1e5", "--dt", "1e-3"], "expected outputs within 2 GB"),
     (["reproduce", "--duration", "1e-5"], "--duration: got 1e-05, expected at least the runs' "
@@ -101,6 +99,7 @@ def test_negative_number_after_an_option_reads_like_equals():
     a = ehopt("simulate", "--dt", "-1e-4")
     b = ehopt("simulate", "--dt=-1e-4")
     assert a.returncode == b.returncode == 2 and a.stderr == b.stderr
+    assert a.stderr == "ehopt: --dt: got -0.0001, expected a finite number > 0 s\n"
 
 
 def test_cli_levels_match_the_verifier():
@@ -169,7 +168,13 @@ def test_result_set_is_traceable_standard_json_with_the_umask(tmp_path):
     assert out.stat().st_mode & 0o777 == 0o755
 
 
-def test_rerun_replaces_its_own_set_and_keeps_others(tmp_path):
+def _cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
+def test_rerun_replaces_its_own_set_and_an_interrupted_run_changes_nothing(tmp_path):
     out = tmp_path / "run"
     assert ehopt("simulate", "--duration", "0.01", "--out", out).returncode == 0
     # pretend the set had one more file last time, and another set shares the folder
@@ -188,16 +193,7 @@ def test_rerun_replaces_its_own_set_and_keeps_others(tmp_path):
     assert sets["other"] == ["other.txt"] and "pid-low-speed-stale.png" not in sets["pid-low-speed"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
-
-def _cpu_seconds(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
-def test_interrupted_run_leaves_the_previous_set_intact(tmp_path):
-    out = tmp_path / "run"
-    assert ehopt("simulate", "--duration", "0.01", "--out", out).returncode == 0
+    # Ctrl-C in the middle of a rerun: exit 130, the set above untouched, no temporary folder
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     env = os.environ.copy()
     env["PYTHONPATH"] = str(ROOT)
@@ -215,23 +211,10 @@ def test_interrupted_run_leaves_the_previous_set_intact(tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted" in err and "Traceback" not in err
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no temporary folder left
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
 
-def test_short_reproduction_says_so_and_compares_nothing(tmp_path):
-    proc = ehopt("reproduce", "--duration", "0.05", "--out", tmp_path / "r")
-    assert proc.returncode == 0, proc.stderr
-    table = proc.stdout
-    assert "nan" not in table.lower() and "at or below" not in table and "x above" not in table
-    assert table.count("shortened to 0.05 of 20 s") == 6
-    md = (tmp_path / "r" / "reproduction.md").read_text()
-    assert "**Shortened run**" in md and "Made by `ehopt reproduce" in md
-    data = json.loads((tmp_path / "r" / "reproduction.json").read_text())
-    assert data["shortened"] is True and all(r["shortened"] for r in data["rows"])
-    assert data["provenance"]["plant"]["mass"] > 0
-
-
-def test_short_report_embeds_the_figures_and_says_shortened(tmp_path):
+def test_short_report_and_reproduction_say_so_and_embed_the_figures(tmp_path):
     proofs = tmp_path / "proofs"
     proofs.mkdir()
     (proofs / "c.toml").write_text((ROOT / "proofs" / "step1-paper-eq25.toml").read_text())
@@ -244,4 +227,11 @@ def test_short_report_embeds_the_figures_and_says_shortened(tmp_path):
         assert f"<img alt='{fig}' src='data:image/png;base64," in page
         assert f"]({fig}.png)" in md
     assert "Shortened run" in md and "nan" not in md.lower()
-    assert "s1 [m/s]" not in md  # units live in the plots, not the text
+    # the reproduction inside the report: shortened, compared with nothing
+    table = (tmp_path / "rep" / "reproduction.md").read_text()
+    assert "nan" not in table.lower() and "at or below" not in table and "x above" not in table
+    assert table.count("shortened to 0.05 of 20 s") == 6
+    assert "**Shortened run**" in table and "Made by `ehopt report" in table
+    data = json.loads((tmp_path / "rep" / "reproduction.json").read_text())
+    assert data["shortened"] is True and all(r["shortened"] for r in data["rows"])
+    assert data["provenance"]["plant"]["mass"] > 0

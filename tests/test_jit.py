@@ -1,86 +1,90 @@
 """The compiled-code cache heals itself: damaged libraries, unusable folders, broken compilers.
 
-Every case runs in a subprocess: loading a truncated library killed the process with SIGBUS
-before the cache verified what it loads.
+The library cut in half is loaded in a subprocess: before the cache verified what it loads, that
+killed the process with SIGBUS. The other cases run in this process on a tiny library of their
+own (compiled in ~0.1 s) in a temporary cache.
 """
 
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
+import casadi as ca
 import pytest
 
-# A tiny library: compiled in ~0.1 s, so each case pays mostly the interpreter start.
+from ehopt import jit
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# compile twice: the first call heals (or compiles cold), the second must load from the cache
 SCRIPT = r"""
-import casadi as ca, sys
+import casadi as ca
 from ehopt.jit import compile_functions
 x = ca.SX.sym("x")
-f = ca.Function("twice_sin", [x], [2 * ca.sin(x)])
-c = compile_functions([f], name="tiny")
-print(c.backend, c.cached, float(c.functions["twice_sin"](0.5)), c.library or "-")
+for _ in range(2):
+    c = compile_functions([ca.Function("twice_sin", [x], [2 * ca.sin(x)])], name="tiny")
+    print(c.backend, c.cached, float(c.functions["twice_sin"](0.5)), c.library or "-")
 """
+VALUE = 0.958851077208406  # 2 sin(0.5)
 
 
-def _run(env_changes: dict, cache: Path | None = None) -> subprocess.CompletedProcess:
+def _tiny():
+    x = ca.SX.sym("x")
+    return [ca.Function("twice_sin", [x], [2 * ca.sin(x)])]
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    """A fresh cache folder holding the tiny library, compiled cold (checksum beside it)."""
+    folder = tmp_path / "cache"
+    monkeypatch.setenv("EHOPT_CACHE_DIR", str(folder))
+    monkeypatch.setattr(jit, "_private_cache", None)
+    c = jit.compile_functions(_tiny(), name="tiny")
+    assert c.backend == "native" and not c.cached and c.compile_s > 0  # a cold compile
+    assert Path(str(c.library) + ".sha256").exists()
+    again = jit.compile_functions(_tiny(), name="tiny")
+    assert again.cached and again.compile_s == 0.0 and "cached" in again.describe()
+    return folder, c.library
+
+
+def test_library_cut_in_half_is_recompiled_not_loaded(cache):
+    folder, library = cache
+    data = library.read_bytes()
+    library.write_bytes(data[: len(data) // 2])
     env = os.environ.copy()
-    if cache is not None:
-        env["EHOPT_CACHE_DIR"] = str(cache)
-    env.update(env_changes)
-    return subprocess.run(
-        [sys.executable, "-c", SCRIPT], capture_output=True, text=True, env=env, timeout=120
-    )
-
-
-def _fields(proc):
-    assert proc.returncode == 0, proc.stderr
-    backend, cached, value, library = proc.stdout.split()
-    assert abs(float(value) - 0.958851077208406) < 1e-12
-    return backend, cached == "True", library
-
-
-@pytest.fixture(scope="module")
-def tiny_cache(tmp_path_factory):
-    """A cache holding the tiny library, compiled cold once (the cold-compile path)."""
-    cache = tmp_path_factory.mktemp("jit-cache")
-    proc = _run({}, cache)
-    backend, cached, library = _fields(proc)
-    assert backend == "native" and not cached and proc.stderr == ""
-    assert Path(library + ".sha256").exists()
-    backend, cached, _ = _fields(_run({}, cache))
-    assert backend == "native" and cached
-    return cache, Path(library)
-
-
-def _half(data: bytes) -> bytes:
-    return data[: len(data) // 2]
+    env["PYTHONPATH"] = str(ROOT)
+    proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True,
+                          env=env, timeout=120)
+    assert proc.returncode == 0, proc.stderr  # was -7 (SIGBUS), exit 135 from a shell
+    first, second = (line.split() for line in proc.stdout.splitlines())
+    assert first[:2] == ["native", "False"] and second[:2] == ["native", "True"]
+    assert float(first[2]) == pytest.approx(VALUE, abs=1e-12)
+    notes = proc.stderr.strip().splitlines()
+    assert len(notes) == 1 and "is damaged (checksum mismatch" in notes[0]
+    assert "recompiling" in notes[0]
 
 
 @pytest.mark.parametrize(
     "damage",
     [
-        pytest.param(_half, id="cut-in-half"),
-        pytest.param(lambda data: b"", id="empty"),
-        pytest.param(lambda data: os.urandom(len(data)), id="garbage"),
-        pytest.param(None, id="checksum-missing"),
+        pytest.param(lambda lib: lib.write_bytes(b""), id="empty"),
+        pytest.param(lambda lib: lib.write_bytes(os.urandom(lib.stat().st_size)), id="garbage"),
+        pytest.param(lambda lib: Path(str(lib) + ".sha256").unlink(), id="checksum-missing"),
     ],
 )
-def test_damaged_library_is_recompiled_once_with_a_note(tiny_cache, damage):
-    cache, library = tiny_cache
-    good = library.read_bytes()
-    if damage is None:
-        library.with_name(library.name + ".sha256").unlink()
-    else:
-        library.write_bytes(damage(good))
-    proc = _run({}, cache)
-    backend, cached, _ = _fields(proc)
-    assert backend == "native" and not cached
-    notes = proc.stderr.strip().splitlines()
+def test_damaged_library_is_recompiled_once_with_a_note(cache, capsys, damage):
+    _, library = cache
+    capsys.readouterr()
+    damage(library)
+    c = jit.compile_functions(_tiny(), name="tiny")
+    assert c.backend == "native" and not c.cached
+    assert float(c.functions["twice_sin"](0.5)) == pytest.approx(VALUE, abs=1e-12)
+    notes = capsys.readouterr().err.strip().splitlines()
     assert len(notes) == 1 and "is damaged" in notes[0] and "recompiling" in notes[0]
-    assert "Traceback" not in proc.stderr
-    # healed: the next run loads from the cache silently
-    proc = _run({}, cache)
-    assert _fields(proc)[:2] == ("native", True) and proc.stderr == ""
+    healed = jit.compile_functions(_tiny(), name="tiny")
+    assert healed.cached and capsys.readouterr().err == ""
 
 
 @pytest.mark.parametrize(
@@ -91,20 +95,30 @@ def test_damaged_library_is_recompiled_once_with_a_note(tiny_cache, damage):
         pytest.param(lambda tmp: Path("/proc/ehopt-cache"), id="under-proc"),
     ],
 )
-def test_unusable_cache_folder_falls_back_to_a_private_cache(tmp_path, cache_of):
+def test_unusable_cache_folder_falls_back_to_a_private_cache(tmp_path, monkeypatch, capsys,
+                                                             cache_of):
     (tmp_path / "a-file").write_text("not a folder")
-    proc = _run({}, cache_of(tmp_path))
-    backend, _, library = _fields(proc)
-    assert backend == "native"
-    assert "unusable" in proc.stderr and "private temporary cache" in proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1
-    assert not Path(library).exists()  # the private cache went with the process
+    monkeypatch.setenv("EHOPT_CACHE_DIR", str(cache_of(tmp_path)))
+    monkeypatch.setattr(jit, "_private_cache", None)
+    monkeypatch.setattr(jit, "_notes_said", set())
+    c = jit.compile_functions(_tiny(), name="tiny")
+    assert c.backend == "native" and float(c.functions["twice_sin"](0.5)) == pytest.approx(VALUE)
+    assert Path(c.library).parent.name.startswith("ehopt-cache-")
+    assert Path(c.library).is_relative_to(tempfile.gettempdir())
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unusable" in err[0] and "private temporary cache" in err[0]
+    assert "private temporary cache" in c.note
 
 
 @pytest.mark.parametrize("cc", ["/nonexistent/cc", "false"])
-def test_broken_compiler_falls_back_to_the_vm_with_a_note(tmp_path, cc):
-    proc = _run({"CC": cc}, tmp_path)
-    backend, _, _ = _fields(proc)
-    assert backend == "vm"
-    lines = proc.stderr.strip().splitlines()
+def test_broken_compiler_falls_back_to_the_vm_with_a_note(tmp_path, monkeypatch, capsys, cc):
+    monkeypatch.setenv("EHOPT_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("CC", cc)
+    monkeypatch.setattr(jit, "_notes_said", set())
+    c = jit.compile_functions(_tiny(), name="tiny")
+    assert c.backend == "vm" and float(c.functions["twice_sin"](0.5)) == pytest.approx(VALUE)
+    lines = capsys.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and "virtual machine" in lines[0] and cc.split("/")[-1] in lines[0]
+    assert c.describe().startswith("CasADi virtual machine (")
+    with pytest.raises(jit.CompileError):
+        jit.compile_functions(_tiny(), name="tiny", backend="native")

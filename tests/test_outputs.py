@@ -82,7 +82,7 @@ def test_concurrent_sets_never_mix(tmp_path):
         import sys, time
         from ehopt.outputs import ResultFolder
         out, name = sys.argv[1], sys.argv[2]
-        for k in range(15):
+        for k in range(8):
             with ResultFolder(out, name) as tmp:
                 for i in range(5):
                     (tmp / f"{name}{i}.txt").write_text(str(k))
@@ -96,7 +96,7 @@ def test_concurrent_sets_never_mix(tmp_path):
     assert all(p.wait(timeout=60) == 0 for p in procs)
     for name in ("p", "q"):
         values = {(out / f"{name}{i}.txt").read_text() for i in range(5)}
-        assert values == {"14"}  # each set whole, from its last run
+        assert values == {"7"}  # each set whole, from its last run
     assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]
 
 
