@@ -291,7 +291,9 @@ def _cmd_reproduce(args) -> int:
         print(dumps_json(repro.to_json()))
     else:
         sys.stdout.write(repro.table_markdown())
-        print(f"written to {out}/ ({len(repro.files)} files, {repro.wall_s:.1f} s)")
+        backends = sorted({r.get("backend", "?").split(" (")[0] for r in repro.rows})
+        print(f"written to {out}/ ({len(repro.files)} files, {repro.wall_s:.1f} s; backend: "
+              f"{', '.join(backends)})")
     failed = [r for r in repro.rows if r["status"] != "ok"]
     for r in failed:
         print(

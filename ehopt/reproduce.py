@@ -239,6 +239,7 @@ def reproduce(
                 **res.metrics,
                 "wall_s": res.info["wall_s"],
                 "compile_s": sim.compile_s,
+                "backend": sim.backend_detail,
                 "steps": res.info["steps"],
                 "duration": res.info["duration"],
                 "scenario_duration": sc.duration,
@@ -298,7 +299,9 @@ def _markdown(repro: Reproduction) -> str:
         "sinusoidal load (from 15 s). 'change at dt/2' is the relative change of the maximum "
         f"error when the step is halved (converged below {100 * CONVERGED:g} %).\n\n"
         + repro.table_markdown()
-        + f"\nTotal wall time {repro.wall_s:.1f} s.\n"
+        + f"\nTotal wall time {repro.wall_s:.1f} s. Backends: "
+        + "; ".join(sorted({f"{r['controller']}: {r.get('backend', '?')}" for r in repro.rows}))
+        + ".\n"
         + made
     )
 
