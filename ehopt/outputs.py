@@ -22,17 +22,22 @@ API
 
 :class:`ResultFolder` ``(path, set_name="results", field="--out")``
     Context manager yielding a temporary sibling folder ``.NAME.tmp-XXXX`` to write a result
-    *set* into. On a normal exit the set is swapped in: under an exclusive lock (``flock`` on
-    the parent folder, so concurrent runs commit one after the other) the files of the current
-    folder that belong to *other* sets (recorded in ``.ehopt-sets.json``) or to nobody are
-    hard-linked into the temporary folder, the files of this set's previous run are left out,
-    and the two folders are exchanged atomically (``renameat2(RENAME_EXCHANGE)``, or two renames
-    where unavailable), then the old one is deleted. So the folder always holds complete sets:
-    an interrupted or failed run removes its temporary folder and leaves the previous set
-    intact; two concurrent runs never mix their files (the last to finish wins for a set they
-    share); a rerun never leaves an old file of the same set beside new ones. A run killed with
-    SIGKILL can leave a ``.NAME.tmp-*`` folder behind, which the next commit removes once it is
-    an hour old.
+    *set* into. On a normal exit the set is committed under an exclusive lock (``flock`` on the
+    parent folder, so concurrent runs commit one after the other) with SIGINT/SIGTERM held back:
+
+    * a new folder, or one holding only ehopt result sets (every entry recorded in
+      ``.ehopt-sets.json``): the other sets' files are hard-linked into the temporary folder,
+      this set's previous files are left out, and the two folders are exchanged atomically
+      (``renameat2(RENAME_EXCHANGE)``), then the old one is deleted;
+    * a folder that also holds entries of the user's (``--out .``, notes, other tools' files):
+      this set's entries are renamed into place one by one and its previous files removed;
+      nothing else is copied, moved or touched.
+
+    So the folder holds complete sets: an interrupted or failed run removes its temporary folder
+    and leaves the previous set intact; two concurrent runs never mix their files (the last to
+    finish wins for a set they share); a rerun never leaves an old file of the same set beside
+    new ones. A run killed with SIGKILL can leave a ``.NAME.tmp-*`` folder beside ``--out``,
+    which a later commit removes once it is an hour old.
 
 :func:`json_ready` / :func:`dumps_json` / :func:`write_json`
     Standard JSON: NaN and infinities become ``null`` (``allow_nan=False`` guarantees no bare
@@ -271,41 +276,104 @@ class ResultFolder:
     def _commit(self, tmp: Path) -> None:
         target = self._target
         new_files = _top_names(tmp)
-        with _locked(target.parent):
-            sets: dict[str, list[str]] = {}
-            if target.is_dir():
-                sets = _read_manifest(target)
-                previous = set(sets.get(self.set_name, ()))
-                for name in _top_names(target):
-                    if name in previous or name in new_files:
-                        continue
-                    _link_tree(target / name, tmp / name)
+        with _locked(target.parent), _interrupts_delayed():
+            sets = _read_manifest(target) if target.is_dir() else {}
+            previous = set(sets.get(self.set_name, ()))
+            owned = {n for names in sets.values() for n in names}
+            present = _top_names(target) if target.is_dir() else []
+            foreign = [n for n in present if n not in owned]
             for other in list(sets):
                 sets[other] = [n for n in sets[other] if n not in new_files]
-                if not sets[other]:
+                if not sets[other] or other == self.set_name:
                     del sets[other]
             sets[self.set_name] = new_files
-            write_json(tmp / MANIFEST, {"sets": dict(sorted(sets.items()))})
+            manifest = {"sets": dict(sorted(sets.items()))}
             if not target.exists():
+                write_json(tmp / MANIFEST, manifest)
                 os.rename(tmp, target)
-            elif _exchange(tmp, target):
-                shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the old folder
-            else:  # pragma: no cover - renameat2 is available on Linux >= 3.15
-                old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
-                os.rmdir(old)
-                os.rename(target, old)
-                try:
-                    os.rename(tmp, target)
-                except BaseException:
-                    os.rename(old, target)
-                    raise
-                shutil.rmtree(old, ignore_errors=True)
+            elif not foreign:
+                # an ehopt results folder: exchange it whole (readers never see a mix)
+                for name in present:
+                    if name not in previous and name not in new_files:
+                        _link_tree(target / name, tmp / name)  # other sets' files
+                write_json(tmp / MANIFEST, manifest)
+                _swap(tmp, target)
+            else:
+                # a folder with files of the user's: replace this set's entries one by one (under
+                # the lock, Ctrl-C held back) and never copy or move anything else
+                _replace_entries(tmp, target, new_files, previous - set(new_files))
+                write_json(target / MANIFEST, manifest)
+                shutil.rmtree(tmp, ignore_errors=True)
             _remove_stale(target)
 
     def files(self) -> list[Path]:
         """Paths of this set's files in the final folder (after the block)."""
         sets = _read_manifest(self._target)
         return [self.path / n for n in sets.get(self.set_name, ())]
+
+
+def _swap(tmp: Path, target: Path) -> None:
+    """Put the folder ``tmp`` in the place of ``target`` atomically; delete the old one."""
+    if _exchange(tmp, target):
+        shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the old folder
+        return
+    # without renameat2 (not Linux, or Linux < 3.15): two renames, undone if the second fails
+    old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
+    os.rmdir(old)
+    os.rename(target, old)
+    try:
+        os.rename(tmp, target)
+    except BaseException:
+        os.rename(old, target)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+
+
+def _replace_entries(tmp: Path, target: Path, new: list[str], stale: set[str]) -> None:
+    """Move the new entries from ``tmp`` into ``target`` (each a rename) and drop stale ones."""
+    for name in new:
+        src, dst = tmp / name, target / name
+        if dst.is_dir() and not dst.is_symlink():
+            parked = tmp / f".old-{name}"
+            os.rename(dst, parked)  # a folder cannot be replaced by rename while it has files
+        try:
+            os.replace(src, dst)
+        except OSError as exc:
+            if exc.errno != errno.EXDEV:
+                raise
+            shutil.move(str(src), str(dst))  # pragma: no cover - --out is a mount point
+    for name in stale:
+        _remove(target / name)
+
+
+@contextlib.contextmanager
+def _interrupts_delayed():
+    """Hold back SIGINT/SIGTERM while a commit runs; deliver them when it is done."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    handlers = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        handlers[sig] = signal.signal(sig, lambda num, frame: caught.append(num))
+    try:
+        yield
+    finally:
+        for sig, handler in handlers.items():
+            signal.signal(sig, handler)
+        if caught:
+            os.kill(os.getpid(), caught[0])
 
 
 def _remove_stale(target: Path) -> None:

@@ -62,6 +62,34 @@ def test_result_sets_replace_their_own_files_and_keep_others(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]  # no temporary folder left
 
 
+def test_folders_with_user_files_are_updated_in_place_and_never_copied(tmp_path):
+    out = tmp_path / "res"
+    with ResultFolder(out, "a") as tmp:
+        (tmp / "a.txt").write_text("1")
+        (tmp / "certificates").mkdir()
+        (tmp / "certificates" / "c1.json").write_text("{}")
+    swapped = out.stat().st_ino
+    with ResultFolder(out, "a") as tmp:
+        (tmp / "a.txt").write_text("2")
+    assert out.stat().st_ino != swapped  # an ehopt-only folder is exchanged whole
+    assert not (out / "certificates").exists()  # the set's old folder went with it
+    (out / "mine").mkdir()
+    (out / "mine" / "data.bin").write_bytes(b"x" * 10)
+    mine, folder = (out / "mine").stat().st_ino, out.stat().st_ino
+    with ResultFolder(out, "a") as tmp:
+        (tmp / "a.txt").write_text("3")
+        (tmp / "certificates").mkdir()
+        (tmp / "certificates" / "c2.json").write_text("{}")
+    with ResultFolder(out, "a") as tmp:  # a folder of the set replaced in place
+        (tmp / "a.txt").write_text("4")
+        (tmp / "certificates").mkdir()
+        (tmp / "certificates" / "c3.json").write_text("{}")
+    assert out.stat().st_ino == folder and (out / "mine").stat().st_ino == mine
+    assert (out / "a.txt").read_text() == "4"
+    assert sorted(p.name for p in (out / "certificates").iterdir()) == ["c3.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["res"]
+
+
 def test_interrupted_set_leaves_the_previous_one_intact(tmp_path):
     out = tmp_path / "res"
     with ResultFolder(out, "a") as tmp:
