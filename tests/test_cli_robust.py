@@ -47,36 +47,42 @@ def files(tmp_path):
     return tmp_path
 
 
+# Bad input, one case per rule as `python -m ehopt` (argv with {d} for the files folder, the
+# text the one line must contain) ...
 BAD = [
-    # (argv with {d} for the files folder, text the one line must contain)
     (["simulate", "--dt", "5", "--duration", "0.1", "--method", "cvodes"],
      "--dt: got 5.0, expected a step <= --duration = 0.1 s"),
     (["simulate", "--dt", "1e-300"], "--dt: got 1e-300, expected a step >= 1e-09 s"),
     (["simulate", "--duration", "1e6"], "expected at most 1e+08 steps"),
+    (["simulate", "--scenario", "{d}/big-amplitude.toml"],
+     "scenario.amplitude: got 0.5, expected an amplitude below the plant's stroke"),
+    (["simulate", "--out", "{d}/a-file"], "--out: got '{d}/a-file', expected a folder"),
+    (["simulate", "--out", "/proc/ehopt-out"], "--out: got '/proc/ehopt-out', expected a folder "
+     "outside /proc"),
+    (["derive", "--out", "{d}/a-file"], "--out: got '{d}/a-file'"),
+    (["simulate", "--params", "{d}/plnat.toml"],
+     "got '[plnat]', expected only the tables [plant], [rig] (a misspelt table name? did you "
+     "mean [plant]?)"),
+    (["report", "--out", "{d}/out"], "--proofs: got 'proofs'"),
+]
+
+# ... and their variants in this process through ehopt.cli.main (the same code after the
+# interpreter starts; a subprocess costs ~0.4 s of CPU)
+BAD_VARIANTS = [
     (["simulate", "--duration", "1e5", "--dt", "1e-3"], "expected outputs within 2 GB"),
     (["reproduce", "--duration", "1e-5"], "--duration: got 1e-05, expected at least the runs' "
      "largest step 0.0001 s"),
     (["reproduce", "--duration", "1e4"], "pass --force to run it"),
-    (["simulate", "--scenario", "{d}/big-amplitude.toml"],
-     "scenario.amplitude: got 0.5, expected an amplitude below the plant's stroke"),
-    (["simulate", "--out", "{d}/a-file"], "--out: got '{d}/a-file', expected a folder"),
     (["simulate", "--out", "{d}/a-file/sub"], "is a file, not a folder"),
-    (["simulate", "--out", "/proc/ehopt-out"], "--out: got '/proc/ehopt-out', expected a folder "
-     "outside /proc"),
     (["reproduce", "--out", "/sys/ehopt-out"], "expected a folder outside /sys"),
     (["report", "--out", "{d}/a-file", "--proofs", str(ROOT / "proofs")],
      "--out: got '{d}/a-file'"),
-    (["derive", "--out", "{d}/a-file"], "--out: got '{d}/a-file'"),
     (["simulate", "--params", ""], "--params: got '', expected a TOML file or a preset name"),
     (["simulate", "--params", "{d}/missing.toml"],
      "--params: got '{d}/missing.toml', expected a readable TOML file"),
-    (["simulate", "--params", "{d}/plnat.toml"],
-     "got '[plnat]', expected only the tables [plant], [rig] (a misspelt table name? did you "
-     "mean [plant]?)"),
     (["simulate", "--params", "{d}/mas.toml"],
      "plant.mas: got 3.0, expected no such key (did you mean 'mass'?)"),
     (["simulate", "--gains", "{d}/gians.toml"], "did you mean [gains]?"),
-    (["report", "--out", "{d}/out"], "--proofs: got 'proofs'"),
     (["verify", "{d}/none.toml"], "claims: got '{d}/none.toml'"),
 ]
 
@@ -93,6 +99,22 @@ def test_bad_input_is_one_line_exit_2_before_any_work(files, tmp_path, argv, nee
     assert needle.replace("{d}", str(files)) in lines[0]
     assert not cache.exists()  # refused before anything was compiled
     assert not (files / "out").exists() and proc.stdout == ""
+
+
+@pytest.mark.parametrize("argv,needle", BAD_VARIANTS,
+                         ids=[" ".join(a)[:50] for a, _ in BAD_VARIANTS])
+def test_bad_input_variants_in_process(files, tmp_path, monkeypatch, capsys, argv, needle):
+    from ehopt.cli import main
+
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("EHOPT_CACHE_DIR", str(cache))
+    monkeypatch.chdir(files)
+    argv = [a.replace("{d}", str(files)) for a in argv]
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and needle.replace("{d}", str(files)) in lines[0], err
+    assert out == "" and not cache.exists() and not (files / "out").exists()
 
 
 def test_negative_number_after_an_option_reads_like_equals():
@@ -125,15 +147,19 @@ def test_version():
         ("report", ["(default: results)", "(default: proofs)"]),
     ],
 )
-def test_help_shows_description_defaults_example_and_exit_codes(command, defaults):
-    proc = ehopt(command, "--help")
-    assert proc.returncode == 0
-    text = " ".join(proc.stdout.split())
+def test_help_shows_description_defaults_example_and_exit_codes(capsys, command, defaults):
+    from ehopt.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main([command, "--help"])
+    assert info.value.code == 0
+    stdout = capsys.readouterr().out
+    text = " ".join(stdout.split())
     for d in defaults:
         assert d in text, d
     assert f"example: ehopt {command}" in text
     assert "exit codes: 0 " in text and " 2 bad input" in text and " 130 interrupted" in text
-    description = proc.stdout.split("\n\n")[1]
+    description = stdout.split("\n\n")[1]
     assert description.strip().endswith(".") and len(description.strip().splitlines()) <= 2
 
 
@@ -201,10 +227,10 @@ def test_rerun_replaces_its_own_set_and_an_interrupted_run_changes_nothing(tmp_p
         [sys.executable, "-m", "ehopt", "simulate", "--duration", "20", "--dt", "1e-6",
          "--out", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
-    # interrupt once it is simulating: imports and building take ~0.5 s of CPU, the 2e7 steps
+    # interrupt once it is simulating: imports and building take ~0.6 s of CPU, the 2e7 steps
     # several seconds (gcc runs in a child, not counted)
     deadline = time.monotonic() + 120
-    while _cpu_seconds(proc.pid) < 1.5 and proc.poll() is None and time.monotonic() < deadline:
+    while _cpu_seconds(proc.pid) < 1.2 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
