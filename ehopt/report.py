@@ -387,12 +387,21 @@ def write_report(
                 f"{prov.get('versions', {}).get('casadi', '?')} on "
                 f"{prov.get('created_utc', '?')}.")
         md += ["", made]
-        page.append(f"<p>{html.escape(made)}</p>")
+        page.append(f"<p>{_inline(made)}</p>")
     page.append("</body></html>")
     md_path, html_path = out / "report.md", out / "report.html"
     atomic_write_text(md_path, "\n".join(md) + "\n")
     atomic_write_text(html_path, "\n".join(page) + "\n")
     return [md_path, html_path]
+
+
+def _inline(text: str) -> str:
+    """Escaped text with Markdown's **bold** and `code` as HTML."""
+    import re
+
+    out = html.escape(text)
+    out = re.sub(r"\*\*(.+?)\*\*", r"<b>\1</b>", out)
+    return re.sub(r"`(.+?)`", r"<code>\1</code>", out)
 
 
 def _md_table_html(lines: list[str]) -> str:
@@ -424,6 +433,6 @@ def _md_table_html(lines: list[str]) -> str:
         elif line.startswith("# "):
             out.append(f"<h1>{html.escape(line[2:])}</h1>")
         elif line.strip():
-            out.append(f"<p>{html.escape(line)}</p>")
+            out.append(f"<p>{_inline(line)}</p>")
     flush()
     return "\n".join(out)

@@ -253,6 +253,7 @@ def test_short_report_and_reproduction_say_so_and_embed_the_figures(tmp_path):
         assert f"<img alt='{fig}' src='data:image/png;base64," in page
         assert f"]({fig}.png)" in md
     assert "Shortened run" in md and "nan" not in md.lower()
+    assert "<b>Shortened run</b>" in page and "**" not in page  # Markdown rendered, not shown
     # the reproduction inside the report: shortened, compared with nothing
     table = (tmp_path / "rep" / "reproduction.md").read_text()
     assert "nan" not in table.lower() and "at or below" not in table and "x above" not in table
