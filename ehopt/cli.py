@@ -333,6 +333,8 @@ def _verify_args(sub) -> None:
         exit_codes={
             0: "certified (for a folder: every claim ended as its 'expect' says)",
             1: "refuted (for a folder: a claim ended otherwise than expected)",
+            2: "bad input (for a folder: a file that cannot be read or built; the other "
+            "claims still run, and the folder's code is the worst: 0 < 3 < 1 < 2)",
             3: "undecided (budget exhausted, nothing proven or refuted)",
         },
         details="At level sound a certificate NAME.cert.json is written beside each claim.",
