@@ -5,6 +5,13 @@ import shutil
 import tempfile
 
 import pytest
+from hypothesis import settings
+
+# CI (CI=true) replays a fixed set of examples, so a landing never depends on the draw; local runs
+# keep drawing new examples, which is where the property tests find bugs.
+settings.register_profile("ci", derandomize=True)
+if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
+    settings.load_profile("ci")
 
 # Tests compile small C libraries into a cache of their own, fresh for every session: the user's
 # $EHOPT_CACHE_DIR never leaks in (a damaged or stale user cache cannot make tests pass or fail),
