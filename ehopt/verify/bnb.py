@@ -132,11 +132,12 @@ def branch_and_bound(
     F = IntervalFunction(sound.check_function(), track_jumps=True)
     Gi = IntervalFunction(sound.gradient_function())
     p_lo, p_hi = sound.p_lo[:, None], sound.p_hi[:, None]
+    t_lo, t_hi = -np.ones(1), np.ones(1)  # the eliminated states in V (see SoundForm)
     dom_strict = sound.domain_strict[:, None]
     point = _Mapped(problem.check)
     dom_point = _Mapped(sound.domain_point_function()) if sound.domain else None
     lo0, hi0 = problem.lo.astype(float), problem.hi.astype(float)
-    width0 = hi0 - lo0
+    width0 = _width(lo0, hi0)
     scale = np.where(width0 > 0, width0, 1.0)
     collapsible = np.zeros(n, dtype=bool)
     # inputs the neighbourhood does not depend on (a bound claim has none: all variables, unless
@@ -147,8 +148,6 @@ def branch_and_bound(
             i >= problem.n_states and not ca.depends_on(problem.neighbourhood, zi)
             and not ca.depends_on(sound.neighbourhood, zi))
     # region {V <= C}: a box whose V enclosure (exact form) lies above C is outside the domain
-    R = (IntervalFunction(problem.region_sound_function()) if problem.region is not None
-         else None)
     confirm_budget = [_CONFIRMATIONS]
     queue_lo, queue_hi, queue_depth = [lo0[:, None]], [hi0[:, None]], [np.zeros(1, dtype=int)]
     stuck_lo, stuck_hi = [], []
@@ -161,9 +160,8 @@ def branch_and_bound(
         rest_lo, rest_hi = queue_lo + stuck_lo, queue_hi + stuck_hi
         if rest_lo:
             out.remaining_lo, out.remaining_hi = np.hstack(rest_lo), np.hstack(rest_hi)
-            rel = np.where(
-                width0[:, None] > 0, (out.remaining_hi - out.remaining_lo) / scale[:, None], 1.0
-            )
+            rel = np.where(width0[:, None] > 0,
+                           _width(out.remaining_lo, out.remaining_hi) / scale[:, None], 1.0)
             out.remaining_volume_fraction = float(np.sum(np.prod(rel, axis=0)))
         else:
             out.remaining_lo = out.remaining_hi = np.zeros((n, 0))
@@ -182,15 +180,19 @@ def branch_and_bound(
         B = lo.shape[1]
         out.processed += B
         out.max_depth = max(out.max_depth, int(depth.max()))
-        (c_lo, n_lo, d_lo), (c_hi, n_hi, d_hi) = _triple(F([lo, p_lo], [hi, p_hi]))
+        f_out = F([lo, p_lo, t_lo], [hi, p_hi, t_hi])
+        (c_lo, n_lo, d_lo), (c_hi, n_hi, d_hi) = _triple(f_out)
         # every domain condition of the claim as written holds on the whole box
         domain_ok = np.all(np.where(dom_strict, d_lo > 0, d_lo >= 0), axis=0)
-        continuous = ~F.jumps[0][0] & np.isfinite(c_lo) & np.isfinite(c_hi) & domain_ok
+        # V proven continuous on the box: the derivative of a V that jumps (sign, a comparison,
+        # if_else, atan2's cut) says nothing about V along trajectories, which cross the jump
+        v_ok = ~F.jumps[3][0]
+        continuous = (~F.jumps[0][0] & np.isfinite(c_lo) & np.isfinite(c_hi) & domain_ok
+                      & v_ok)
         excluded = domain_ok & ((n_hi <= level) if problem.strict else np.zeros(B, dtype=bool))
-        proven = domain_ok & ~excluded & ((c_hi < 0) if problem.strict else (c_hi <= 0))
-        if R is not None:
-            (v_lo,), _ = R([lo, p_lo], [hi, p_hi])
-            outside = v_lo[0] > problem.region
+        proven = domain_ok & v_ok & ~excluded & ((c_hi < 0) if problem.strict else (c_hi <= 0))
+        if problem.region is not None:  # V is F's last output (no eliminated states here)
+            outside = f_out[0][3][0] > problem.region
             excluded |= outside
             proven &= ~outside
         open_ = ~(excluded | proven)
@@ -272,7 +274,7 @@ def _counterexample(problem, point_fn, lo, hi, batch, budget):
     """Centre and two corners of each open box, evaluated in floating point; the worst violating
     points are then confirmed in exact arithmetic (:mod:`ehopt.verify.exact`). Returns
     ``(point, confirmation)`` or None."""
-    pts = np.hstack([0.5 * (lo + hi), lo, hi])
+    pts = np.hstack([_midpoint(lo, hi), lo, hi])
     point_fn, dom_fn, dom_strict = point_fn
     cond, neigh = (np.asarray(v).ravel() for v in point_fn(pts))
     # candidates: float violations, and points where the claim as written may be undefined
@@ -318,7 +320,7 @@ def _split(Gi, lo, hi, scale, width0, continuous, p_lo, p_hi):
     where the condition may jump the smear is blind to the jump, so the widest dimension is
     split instead."""
     (g_lo,), (g_hi,) = Gi([lo, p_lo], [hi, p_hi])
-    width = hi - lo
+    width = _width(lo, hi)
     g = np.maximum(np.abs(g_lo), np.abs(g_hi))
     smear = np.where(width > 0, width * np.where(np.isfinite(g), g, np.inf), -1.0)
     rel = np.where(width0[:, None] > 0, width / scale[:, None], 0.0)
@@ -328,9 +330,24 @@ def _split(Gi, lo, hi, scale, width0, continuous, p_lo, p_hi):
         bad, np.argmax(rel, axis=0), np.argmax(np.where(np.isfinite(smear), smear, np.inf), axis=0)
     )
     cols = np.arange(lo.shape[1])
-    mid = 0.5 * (lo[dim, cols] + hi[dim, cols])
+    mid = _midpoint(lo[dim, cols], hi[dim, cols])
     tiny = rel.max(axis=0) < _MIN_REL_WIDTH
     lo1, hi1, lo2, hi2 = lo.copy(), hi.copy(), lo.copy(), hi.copy()
     hi1[dim, cols] = mid
     lo2[dim, cols] = mid
     return lo1, hi1, lo2, hi2, tiny
+
+
+def _width(lo, hi):
+    """Half the width of boxes (hi - lo overflows for boxes wider than the largest double; only
+    ratios of widths are used)."""
+    return 0.5 * hi - 0.5 * lo
+
+
+def _midpoint(lo, hi):
+    """A midpoint inside [lo, hi] without overflow (lo + hi overflows near the largest double,
+    0.5*lo + 0.5*hi may round below lo for subnormals)."""
+    with np.errstate(over="ignore"):
+        mid = 0.5 * (lo + hi)
+    mid = np.where(np.isfinite(mid), mid, 0.5 * lo + 0.5 * hi)
+    return np.minimum(np.maximum(mid, lo), hi)

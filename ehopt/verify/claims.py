@@ -362,7 +362,10 @@ class Problem:
         a region, z must also be proven to lie in it."""
         from .exact import Confirmation, confirm
 
-        x, w = self.split_point(np.asarray(z, dtype=float))
+        z = np.asarray(z, dtype=float)
+        if not (np.all(z >= self.lo) and np.all(z <= self.hi)):  # (NaN fails too)
+            return Confirmation(False, "condition", "not a counterexample: outside the box")
+        x, w = self.split_point(z)
         c = confirm(self.sound, x, w, strict=self.strict, level=self.level)
         if c.confirmed and self.region is not None and not self.region_upper(z) <= self.region:
             return Confirmation(False, c.kind, "not confirmed in exact arithmetic (V is not "

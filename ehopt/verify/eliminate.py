@@ -232,6 +232,14 @@ def eliminate(system, sound, condition: ca.SX, neighbourhood: ca.SX, targets: li
                          "states no square root, logarithm or divisor of the claim involves")
     zero = ca.DM.zeros(xt.numel())
     info = {"targets": targets, "failed": False}
+    # V must be polynomial in the targets (with coefficients that are functions of the other
+    # variables): then V's continuity flags, evaluated with the targets in [-1, 1], hold for all
+    # of their values (sign(W~ - 2) would jump only beyond that interval)
+    v_how = _structural(sound, sound.V, set(idx))
+    if v_how.startswith(("they occur", "too large")):
+        info.update(undecided=True, method="not proven",
+                    reason=f"V is not proven polynomial in the eliminated states ({v_how})")
+        return ca.substitute(condition, xt, zero), info
     sound_cond = sound.full_condition
     how = _structural(sound, sound_cond, set(idx))
     if how == "independent":
@@ -283,7 +291,9 @@ def _search_counterexample(system, sound, condition, neighbourhood, xt, idx, res
     fz = ca.Function("elim", [rest_sym, xt], [condition, neighbourhood, a, b])
     d = len(lo)
     pts = qmc.Sobol(max(d, 1), scramble=True, seed=7).random(n_points)[:, :d]
-    Z = [lo + (hi - lo) * u for u in pts] + [0.5 * (lo + hi)]
+    # inside the box (lo (1 - u) + hi u neither overflows nor, once clipped, leaves it)
+    Z = [np.clip(lo * (1 - u) + hi * u, lo, hi) for u in pts] + [np.clip(0.5 * lo + 0.5 * hi,
+                                                                         lo, hi)]
     if d <= 12:
         Z += [np.array(c) for c in np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(
             d, -1).T]

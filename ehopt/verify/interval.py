@@ -75,6 +75,7 @@ from scipy import special
 __all__ = ["IntervalFunction"]
 
 _INF = np.inf
+_MAX = np.finfo(float).max  # the largest double
 _EPS = np.finfo(float).eps  # 2**-52; ulp(x) <= eps*|x| for normal x
 _TINY = 2.0**-1074  # smallest subnormal: the ulp of every subnormal
 _REL = 10.0 * _EPS  # libm margin: see _wdown
@@ -94,11 +95,14 @@ _PI_UP = np.pi * (1.0 + 8 * _EPS)
 
 
 def _down(x):
-    """Lower bound for a correctly rounded result x (error <= 0.5 ulp)."""
+    """Lower bound for a correctly rounded result x (error <= 0.5 ulp). A result that overflowed
+    to +inf stands for an exact value above the largest double, which is then the bound."""
+    x = np.minimum(x, _MAX)
     return x - (np.abs(x) * _EPS + _TINY)
 
 
 def _up(x):
+    x = np.maximum(x, -_MAX)
     return x + (np.abs(x) * _EPS + _TINY)
 
 
@@ -110,10 +114,12 @@ def _wdown(x):
     needed. The exact shift is 10*eps*|x| and rounding the subtraction gives back at most half an
     ulp of the result, about eps/2*|x|.
     """
+    x = np.minimum(x, _MAX)
     return x - (np.abs(x) * _REL + _ABS)
 
 
 def _wup(x):
+    x = np.maximum(x, -_MAX)
     return x + (np.abs(x) * _REL + _ABS)
 
 
@@ -132,16 +138,44 @@ def _abs_iv(lo, hi):
 # Kernels must not modify their arguments: those are views of the work arrays.
 # ---------------------------------------------------------------------------------------------
 
+def _exact_points(lo, a, b, alo, ahi, bhi_or_blo, sign):
+    """Where both operands are points and the float sum ``lo = a + sign*b`` is exact.
+
+    The error of a float sum is itself a double (TwoSum, exact for finite sums): where it is 0
+    the sum needs no widening. This keeps sums of constants exact (the exponent ``p - 1`` that
+    CasADi writes when it differentiates ``x^p`` stays the integer 3 for p = 4, so ``x^3`` keeps
+    its meaning for x < 0), as the ``lo == 0`` rule does for cancellations.
+    """
+    point = alo == ahi
+    if not point.any():
+        return None
+    point &= bhi_or_blo[0] == bhi_or_blo[1]
+    if not point.any():
+        return None
+    bs = sign * b
+    bb = lo - a
+    err = (a - (lo - bb)) + (bs - bb)
+    return point & np.isfinite(lo) & (err == 0)
+
+
 def _add(alo, ahi, blo, bhi):
     # a float sum that is exactly 0 is the exact sum (a + b = 0 iff a = -b): keep it exact, so
     # that structural zeros stay {0} (needed by the elimination's enclosure proof)
     lo, hi = alo + blo, ahi + bhi
-    return np.where(lo == 0, 0.0, _down(lo)), np.where(hi == 0, 0.0, _up(hi))
+    rlo, rhi = np.where(lo == 0, 0.0, _down(lo)), np.where(hi == 0, 0.0, _up(hi))
+    exact = _exact_points(lo, alo, blo, alo, ahi, (blo, bhi), 1.0)
+    if exact is not None and exact.any():
+        rlo, rhi = np.where(exact, lo, rlo), np.where(exact, lo, rhi)
+    return rlo, rhi
 
 
 def _sub(alo, ahi, blo, bhi):
     lo, hi = alo - bhi, ahi - blo
-    return np.where(lo == 0, 0.0, _down(lo)), np.where(hi == 0, 0.0, _up(hi))
+    rlo, rhi = np.where(lo == 0, 0.0, _down(lo)), np.where(hi == 0, 0.0, _up(hi))
+    exact = _exact_points(lo, alo, bhi, alo, ahi, (blo, bhi), -1.0)
+    if exact is not None and exact.any():
+        rlo, rhi = np.where(exact, lo, rlo), np.where(exact, lo, rhi)
+    return rlo, rhi
 
 
 def _mul(alo, ahi, blo, bhi):
@@ -640,7 +674,10 @@ class IntervalFunction:
                     if track:
                         out_jump[a][b] = wjump[o]
                     continue
-                rlo, rhi = r[0], r[1]
+                # [inf, inf] encloses no real number: a float result that overflowed (2*x near
+                # the top of the double range) stands for an exact value beyond the largest
+                # double, so the bound on the inner side is the largest double
+                rlo, rhi = np.minimum(r[0], _MAX), np.maximum(r[1], -_MAX)
                 # lo + hi is NaN iff a bound is NaN or the interval is [-inf, inf]; either way
                 # the float value may be NaN somewhere (domain violation, inf - inf, ...).
                 bad = isnan(rlo + rhi)

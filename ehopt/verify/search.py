@@ -62,7 +62,9 @@ def sample(problem, n_points: int = 2**16, seed: int = 0) -> SearchOutcome:
     d = len(lo)
     m = max(1, int(np.ceil(np.log2(max(n_points, 2)))))
     pts = qmc.Sobol(d, scramble=True, seed=seed).random_base2(m) if d else np.zeros((1, 0))
-    Z = lo[:, None] + (hi - lo)[:, None] * pts.T
+    # lo (1 - u) + hi u does not overflow for boxes wider than the largest double; clipped, since
+    # a point one rounding outside the box is no counterexample
+    Z = np.clip(lo[:, None] * (1 - pts.T) + hi[:, None] * pts.T, lo[:, None], hi[:, None])
     if d <= 12:  # corners, where many false claims fail first
         corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(lo, hi)], indexing="ij"))
         Z = np.hstack([Z, corners.reshape(d, -1)])
@@ -86,7 +88,8 @@ def worst_case_search(
     rng = np.random.default_rng(seed)
     seeds = [] if starts is None else [starts[:, k] for k in range(starts.shape[1])]
     while len(seeds) < n_starts:
-        seeds.append(lo + (hi - lo) * rng.random(d))
+        u = rng.random(d)
+        seeds.append(np.clip(lo * (1 - u) + hi * u, lo, hi))
     z = problem.z
     cond, neigh = problem.condition, problem.neighbourhood
     width = np.where(hi > lo, hi - lo, 1.0)
@@ -131,7 +134,8 @@ def worst_case_search(
         except RuntimeError:
             continue
         zz = lo + width * np.clip(np.asarray(sol["x"]).ravel(), 0, 1)
-        zz = np.where(fixed, lo, zz)
+        # lo + (hi - lo) can round above hi: a point outside the box is no counterexample
+        zz = np.clip(np.where(fixed, lo, zz), lo, hi)
         found.append(zz)
     if found:
         Z = np.array(found).T

@@ -22,7 +22,12 @@ from mpmath import iv
 from .constants import _KEEP, Collector, Constant
 from .exact import ExactFunction
 
-__all__ = ["SoundForm", "lift_constants"]
+__all__ = ["SoundForm", "lift_constants", "ELIMINATED"]
+
+ELIMINATED = ca.SX.sym("eliminated")
+"""Stands for every eliminated state in V, for V's continuity flags (given the interval [-1, 1];
+:func:`ehopt.verify.eliminate.eliminate` proves V polynomial in them, so flags over [-1, 1] hold
+for all values)."""
 
 
 def _point_constant(sym: ca.SX, c: float) -> Constant:
@@ -109,6 +114,7 @@ class SoundForm:
     neighbourhood: ca.SX | None = None
     domain: list = field(default_factory=list)
     z: ca.SX | None = None
+    lyapunov: ca.SX | None = None
     _exact: ExactFunction | None = None
 
     @classmethod
@@ -136,19 +142,29 @@ class SoundForm:
         """Restrict to the variables z: set the eliminated states ``targets`` to ``values`` (0, or
         a counterexample's values); ``condition`` is the proven reduced condition, if any."""
         cond = self.full_condition if condition is None else condition
-        neigh, dom = self.full_neighbourhood, list(self.full_domain)
+        neigh, dom, V = self.full_neighbourhood, list(self.full_domain), self.V
         if targets is not None and targets.numel():
             vals = ca.DM(values)
             neigh = ca.substitute(neigh, targets, vals)
             dom = [ca.substitute(d, targets, vals) for d in dom]
             if condition is None:
                 cond = ca.substitute(cond, targets, vals)
+            # V keeps the eliminated states as one symbol ranging over [-1, 1] (see
+            # check_function): substituting 0 would let CasADi erase W~ * sign(...) and with it
+            # the jump of a coefficient that the continuity flags must see
+            V = ca.substitute(V, targets, ca.repmat(ELIMINATED, targets.numel(), 1))
         self.z, self.condition, self.neighbourhood, self.domain = z, cond, neigh, dom
+        self.lyapunov = V
 
     def check_function(self) -> ca.Function:
-        """(z, p) -> (condition, neighbourhood, domain vector) for the interval evaluator."""
+        """(z, p, t) -> (condition, neighbourhood, domain vector, V) for the interval evaluator.
+
+        V is there for its continuity flags only: a box is proven only where V is proven
+        continuous (a derivative of a V that jumps says nothing about V along trajectories).
+        """
         dom = ca.vertcat(*self.domain) if self.domain else ca.SX(1.0)
-        return ca.Function("sound", [self.z, self.p], [self.condition, self.neighbourhood, dom])
+        return ca.Function("sound", [self.z, self.p, ELIMINATED],
+                           [self.condition, self.neighbourhood, dom, self.lyapunov])
 
     def domain_point_function(self) -> ca.Function:
         """z -> domain margins in floating point (constants at their nearest doubles)."""
