@@ -155,7 +155,7 @@ e3 = [0.0, 0.0]
 # |e3| <= {E} N is 1.5 x the largest |e3| of the corrected law's simulation ({sims[s]['e3']:.4g} N):
 # an assumption. r solves mu r + (2/pi) eta1 atan(K1 r) = |d1~| + |e3|/m; the level is (1.1 r)^2/2.
 [claim]
-description = "Step 1 with the e3/m coupling, {s}: ultimate bound on s1 (and e1)"
+description = "Step 1 with the e3/m coupling, {s}: ultimate bound on s1 (and e1); input bound |e3| <= {E} N from simulation (1.5 x the largest simulated |e3|), an assumption"
 system = "step1"
 controller = "rbfsmeso-corrected"
 lyapunov = "0.5*s1^2"
@@ -243,7 +243,7 @@ w = [{-w_paper}, {w_paper}]
 # part, and rho = {C.rho_s2:g} s^2/kg^2 makes s2^2 commensurate with s1^2. |w| <= {w_corr} N/s: the
 # alpha-dot error bound plus 1.5 x the networks' simulated residuals (the nominal model is exact).
 [claim]
-description = "Corrected law, weighted V with the coupling cancelled: decrease outside a small set"
+description = "Corrected law, weighted V with the coupling cancelled: decrease outside a small set; input bound |w| <= {w_corr} N/s includes 1.5 x the networks' simulated residuals, an assumption"
 system = "combined"
 controller = "rbfsmeso-corrected"
 lyapunov = "0.5*(d_e1 - d_e2*c_e1)/mass*e1^2 + 0.5*s1^2 + 0.5*rho_s2*s2^2"

@@ -45,3 +45,39 @@ def test_sums_of_point_constants_stay_exact():
     (lo, s), (hi, S) = F([np.array([-1.0]), np.array([4.0])], [np.array([-0.5]), np.array([4.0])])
     assert -4.001 < lo[0, 0] and hi[0, 0] < -0.49  # 4 x^3 on [-1, -0.5]: not [-inf, inf]
     assert s[0, 0] < S[0, 0]  # 0.1 + 4 is not exact in floating point: widened
+
+
+def test_identity_prover_is_exact():
+    from ehopt.verify.identity import is_identically_zero
+
+    x, y, g = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("g")
+    P = 1 + x**2 + g * y
+    assert is_identically_zero(x * (y / x) - y)
+    assert is_identically_zero((P + 3 * x) * (y / P) - y - 3 * x * y / P)
+    assert is_identically_zero(ca.atan(2 * x * y) * (x + y) - ca.atan(y * x * 2) * (y + x))
+    assert not is_identically_zero(x * (y / x) - y + 1e-300 * x)
+    assert not is_identically_zero(ca.atan(x) - x)
+
+
+def test_reductions_are_proven_not_sampled(monkeypatch):
+    """The proofs' reductions are identities; a term of relative size 1e-20 that the sampled guard
+    (tolerance 1e-9) cannot see leaves that equation evidence only."""
+    from ehopt.verify import systems
+    from ehopt.verify.claims import load_claim
+
+    proofs = HERE.parent / "proofs"
+    for name in ("step1-low-speed", "step2-derived", "combined-corrected"):
+        checks = load_claim(proofs / f"{name}.toml").build().system.checks
+        assert checks["error_dynamics"]["evidence_only"] == []
+        assert len(checks["error_dynamics"]["proven"]) == (2 if name.startswith("step1") else 3)
+        assert "proven" in checks["adaptive_law"]
+    original = systems._check_error_dynamics
+
+    def slightly_wrong(d, G, P, s1_rate, switching, corrected, kind):
+        return original(d, G, P, lambda e1, s1, s2, d1t, g=G, mass=P["mass"]:
+                        s1_rate(e1, s1, s2, d1t, g, mass) * (1 + 1e-20 * s1), switching,
+                        corrected, kind)
+
+    monkeypatch.setattr(systems, "_check_error_dynamics", slightly_wrong)
+    checks = load_claim(proofs / "step1-low-speed.toml").build().system.checks
+    assert checks["error_dynamics"]["evidence_only"] == ["s1'"]

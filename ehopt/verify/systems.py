@@ -32,6 +32,7 @@ from ..controllers.rbf import RBFLayout
 from ..errors import InputError
 from ..params import PlantParams
 from ..plant import design_f1, design_f2, design_g
+from .identity import is_identically_zero
 
 __all__ = ["System", "build_system", "SYSTEMS"]
 
@@ -217,10 +218,21 @@ def _controller_system(spec: dict) -> System:
         )
         f = ca.vertcat(s2_rate, kappa_f * s2 * h, kappa_g * s2 * h * u)
     checks = {"adaptive_law": kappa_check}
-    if kind in ("step1", "combined"):
-        checks["error_dynamics"] = _check_error_dynamics(
-            d, G, P, s1_rate, switching, corrected, kind
-        )
+    if kind == "step2" and corrected:
+        # the step-2 form omits the corrected law's coupling -s1/(rho m) and its model part of
+        # f2_hat: it is not that controller's closed loop
+        raise InputError("claim.controller", name, "a paper-faithful controller for a step2 claim "
+                         "(rbfsmeso, rbfsmeso-printed); use a combined claim for the corrected law")
+    # step 2: its s2' is combined's s2' = -SW(s2) + w (proven), with w written out by definitions
+    checks["error_dynamics"] = _check_error_dynamics(
+        d, G, P, s1_rate, switching, corrected, "step1" if kind == "step1" else "combined"
+    )
+    if kind == "step2":
+        checks["error_dynamics"]["assumptions"] += (
+            "; step 2 writes w = W_f~' h - eps_f - (W_g~' h - eps_g) u + d2 + delta by the "
+            "definitions W~ = W_hat - W*, eps_f = f2 - W_f*' h, eps_g = g - g_floor - W_g*' h, "
+            "delta = (d_e2 - d alpha/d x2) d1~, with the projection of W_g inactive (W_g >= 0, so "
+            "max(W_g, 0) = W_g) and W_g' the law before the projection")
     clash = sorted((set(xs) | set(ws)) & (set(G) | set(P)) | (set(G) & set(P)))
     if clash:  # a name two things answer to: refuse rather than let one silently win
         raise InputError("claim.controller", name, f"gains, parameters, states and inputs with "
@@ -293,6 +305,24 @@ def _adaptive_coefficients(d, G: dict, P: dict):
             d.controller.name,
             "an adaptive law of the form W' = kappa s2 h (u) (structure not found)",
         )
+    # the sampled ratios only *identify* kappa; that the controller's laws are exactly
+    # kappa s2 h_j (u) for every node j, at the claim's gains, is proven (identity.py)
+    gains = d.inputs["gains"]
+    at = ca.DM([G[n] for n in d.controller.gains_type.names()])
+    u_app = d.inputs["u_applied"]
+    unproven = [
+        name
+        for j in range(T["h"].numel())
+        for name, e in ((f"W_f{j}'", T["w_f2_dot"][j] - kf * T["s2"] * T["h"][j]),
+                        (f"W_g{j}'", T["w_g_dot_raw"][j] - kg * T["s2"] * T["h"][j] * u_app))
+        if not is_identically_zero(ca.substitute(e, gains, at))
+    ]
+    if unproven:
+        raise InputError(
+            "claim.controller",
+            d.controller.name,
+            f"an adaptive law of the form W' = kappa s2 h (u) (not proven for {unproven[0]})",
+        )
     return (
         kf,
         kg,
@@ -302,6 +332,9 @@ def _adaptive_coefficients(d, G: dict, P: dict):
             "points": _CHECK_POINTS,
             "max_relative_spread": spread,
             "derived_signs": bool(kf < 0 < kg),
+            "proven": (f"W_f2' = kappa_f s2 h and W_g' = kappa_g s2 h u (before the projection) "
+                       f"for all {T['h'].numel()} nodes, exactly at the claim's gains "
+                       "(ehopt/verify/identity.py); the sampled ratios only identify kappa"),
         },
     )
 
@@ -353,6 +386,13 @@ def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
             red2 -= s1 / (Gs["rho_s2"] * N["mass"])
         reduced.append(ca.substitute(red2, d.inputs["u_applied"], u))
         full.append(rate(s2))
+    # the proof: each difference full - reduced is identically zero as a rational function of
+    # opaque atoms (atan(K1 s1), the valve's roots, the RBF basis, ...), in the *symbolic* gains
+    # and plant parameters, with exact rational arithmetic (identity.py); nothing sampled
+    checked = ["e1'", "s1'"] + (["s2'"] if kind == "combined" else [])
+    proofs = [is_identically_zero(a - b) for a, b in zip(full, reduced)]
+    proven = [n for n, pr in zip(checked, proofs) if pr]
+    # the sampled comparison stays as an independent guard (of the proof machinery itself)
     rng = np.random.default_rng(42)
     worst = 0.0
     for k in range(2 * _CHECK_POINTS):
@@ -379,8 +419,18 @@ def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
             f"error dynamics that match the controller (largest relative mismatch {worst:.3g})",
         )
     return {
-        "points": 2 * _CHECK_POINTS,
-        "random_gains": True,
-        "max_relative_mismatch": worst,
-        "checked": ["e1'", "s1'"] + (["s2'"] if kind == "combined" else []),
+        "checked": checked,
+        "proven": proven,
+        "evidence_only": [n for n in checked if n not in proven],
+        "method": ("each reduced right-hand side minus the time derivative automatic "
+                   "differentiation derives from the controller's own expressions is identically "
+                   "zero as a rational function of opaque atoms, in symbolic gains and plant "
+                   "parameters, exact rational arithmetic (ehopt/verify/identity.py)"),
+        "assumptions": ("the plant is the design model with the nominal parameters (x2' = x3/m - "
+                        "f1 + d1, x3' = g(u, x) u - f2 + d2, d1 and d2 the lumped disturbances); "
+                        "the valve input is the unsaturated law"
+                        + ("; in s2' the lumped input w is by definition (f2_hat - f2) - (g_hat - "
+                           "g) u + d2 + (d_e2 - d alpha/d x2) d1~" if kind == "combined" else "")),
+        "sampled_guard": {"points": 2 * _CHECK_POINTS, "random_gains": True,
+                          "max_relative_mismatch": worst},
     }
