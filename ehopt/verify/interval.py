@@ -59,9 +59,12 @@ Rounding assumptions
   (The sound level lifts a claim's constants to inputs before differentiating, so that CasADi
   cannot fold them in floating point: see ``ehopt/verify/sound.py``.) A sum or difference that is
   exactly 0 in floating point is exactly 0, as is a product with a point-zero factor: those are
-  not widened.
+  not widened, and neither is a sum of two point operands whose float result is exact (TwoSum).
 
-Infinite bounds are legal. For endpoint products ``0 * inf`` is taken as ``0`` (the standard
+Infinite bounds are legal, but never on the inner side: a float result that overflowed to +inf
+stands for an exact value above the largest double, so a lower bound of +inf becomes the largest
+double (and an upper bound of -inf its negative), in the rounding helpers and after every kernel
+(``2*x`` near 1.7e308 would otherwise be the "interval" [inf, inf], and 1/(2x) the point 0). For endpoint products ``0 * inf`` is taken as ``0`` (the standard
 convention, sound for interval multiplication; the slot is still flagged, since the float product
 is NaN); every other NaN bound an operation produces turns its result into ``[-inf, +inf]``.
 """
@@ -90,8 +93,8 @@ _PI_UP = np.pi * (1.0 + 8 * _EPS)
 # Outward rounding. np.nextafter is ~30x slower than arithmetic, so shift by a multiple of |x|
 # instead: x - (|x|*eps + tiny), evaluated in round-to-nearest, lies at least one ulp below x for
 # every finite x (the exact shift is >= ulp(x), and the rounding of the subtraction can only land
-# on a double that is still >= one ulp away; subnormals are covered by the tiny term). Infinite x
-# may give NaN (inf - inf), which the NaN clean-up turns into a whole interval: still sound.
+# on a double that is still >= one ulp away; subnormals are covered by the tiny term). An
+# overflowed x (+inf for a lower bound, -inf for an upper one) starts from the largest double.
 
 
 def _down(x):
