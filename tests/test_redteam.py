@@ -81,3 +81,16 @@ def test_reductions_are_proven_not_sampled(monkeypatch):
     monkeypatch.setattr(systems, "_check_error_dynamics", slightly_wrong)
     checks = load_claim(proofs / "step1-low-speed.toml").build().system.checks
     assert checks["error_dynamics"]["evidence_only"] == ["s1'"]
+
+
+def test_statement_states_the_numbers_checked():
+    """The statement used to print the level with 6 digits: level 0.12345649 read "V > 0.123456",
+    and V' > 0 at V = 0.1234561, so the certificate's sentence claimed more than was proven."""
+    from ehopt.verify.claims import claim_from_dict
+
+    data = {"claim": {"system": "expression", "lyapunov": "x^2", "level": 0.12345649},
+            "dynamics": {"x": "-x*(x^2 - 0.1234562)"}, "states": {"x": [-1.0, 1.0]}}
+    res = verify_claim(claim_from_dict(data), "sound")
+    assert res.status == "certified", res.message
+    printed = float(res.problem.statement.rsplit("> ", 1)[1])
+    assert printed == 0.12345649

@@ -160,7 +160,7 @@ class Problem:
             return dataclasses.replace(self, region=None, region_fn=None, statement=base)
         fn = self.region_fn or ca.Function("region", [self.z], [self.V])
         return dataclasses.replace(self, region=float(region), region_fn=fn,
-                                   statement=f"{base} and V <= {float(region):.6g}")
+                                   statement=f"{base} and V <= {float(region)!r}")
 
     @classmethod
     def from_claim(cls, claim: Claim) -> Problem:
@@ -215,16 +215,18 @@ class Problem:
             bound_rate, bound_offset = float(ca.evalf(rate)), float(ca.evalf(offset))
             neighbourhood = ca.SX(1.0)
             level = 0.0
-            statement = (
-                f"V' <= -({bound_rate:.6g}) V + {bound_offset:.6g}"
-                " on the whole box"
-            )
+            # the statement is what a reader takes away: numbers in it are the doubles checked
+            # (shortest repr, never rounded to fewer digits, which could claim more than proven)
+            rate_text, offset_text = str(t.get("rate", 0.0)), str(t.get("offset", 0.0))
+            statement = f"V' <= -({rate_text}) V + ({offset_text}) on the whole box"
+            if (rate_text, offset_text) != (repr(bound_rate), repr(bound_offset)):
+                statement += f" (rate ~ {bound_rate!r}, offset ~ {bound_offset!r})"
         else:
             neighbourhood = col.nearest(neigh_raw)
             level = float(t.get("level", 0.0))
             condition = Vdot
             bound_rate = bound_offset = None
-            statement = f"V' < 0 on the box wherever {text} > {level:.6g}"
+            statement = f"V' < 0 on the box wherever {text} > {level!r}"
 
         eliminated = {}
         keep = list(system.states)
@@ -295,7 +297,7 @@ class Problem:
         region = float(t["region"]) if "region" in t else None
         region_fn = ca.Function("region", [z], [V]) if region is not None else None
         if region is not None:
-            statement += f" and V <= {region:.6g}"
+            statement += f" and V <= {region!r}"
         check = ca.Function("check", [z], [condition, neighbourhood])
         if check.has_free():
             raise InputError(
@@ -369,7 +371,7 @@ class Problem:
         c = confirm(self.sound, x, w, strict=self.strict, level=self.level)
         if c.confirmed and self.region is not None and not self.region_upper(z) <= self.region:
             return Confirmation(False, c.kind, "not confirmed in exact arithmetic (V is not "
-                                f"proven <= {self.region:.6g} there)", c.condition,
+                                f"proven <= {self.region!r} there)", c.condition,
                                 c.neighbourhood)
         return c
 

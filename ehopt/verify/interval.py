@@ -64,7 +64,8 @@ Rounding assumptions
 Infinite bounds are legal, but never on the inner side: a float result that overflowed to +inf
 stands for an exact value above the largest double, so a lower bound of +inf becomes the largest
 double (and an upper bound of -inf its negative), in the rounding helpers and after every kernel
-(``2*x`` near 1.7e308 would otherwise be the "interval" [inf, inf], and 1/(2x) the point 0). For endpoint products ``0 * inf`` is taken as ``0`` (the standard
+(``2*x`` near 1.7e308 would otherwise be the "interval" [inf, inf], and 1/(2x) the point 0).
+For endpoint products ``0 * inf`` is taken as ``0`` (the standard
 convention, sound for interval multiplication; the slot is still flagged, since the float product
 is NaN); every other NaN bound an operation produces turns its result into ``[-inf, +inf]``.
 """
