@@ -133,7 +133,9 @@ def test_certificate_is_json_with_schema_and_hash(tmp_path):
     assert cert["schema"] == SCHEMA and cert["status"] == "certified"
     assert cert["claim"]["hash"] == res.claim.hash and cert["claim"]["hash"].startswith("sha256:")
     assert cert["stats"]["boxes_processed"] > 0 and cert["versions"]["casadi"]
-    assert cert["system"]["checks"]["error_dynamics"]["max_relative_mismatch"] < 1e-9
+    dyn = cert["system"]["checks"]["error_dynamics"]
+    assert dyn["proven"] == ["e1'", "s1'"] and dyn["evidence_only"] == []
+    assert dyn["sampled_guard"]["max_relative_mismatch"] < 1e-9
     # comments and formatting do not change the hash; a number does
     text = path.read_text()
     path.write_text("# a comment\n\n" + text.replace("[states]", "\n[states]   # the box"))
@@ -241,10 +243,14 @@ def test_parser_agrees_with_python(text, a, b):
     import casadi as ca
 
     x, y = ca.SX.sym("x"), ca.SX.sym("y")
-    expr = parse_expression(text, {"x": x, "y": y})
-    ours = float(ca.Function("f", [x, y], [expr])(a, b))
     env = {"x": a, "y": b, "sin": math.sin, "cos": math.cos, "atan": math.atan,
            "tanh": math.tanh, "exp": lambda v: math.exp(min(v, 700)), "abs": abs}
+    try:
+        expr = parse_expression(text, {"x": x, "y": y})
+    except InputError as exc:  # a constant piece outside its domain, (1 - 1) as a divisor
+        assert "constants" in str(exc)
+        return
+    ours = float(ca.Function("f", [x, y], [expr])(a, b))
     try:
         ref = eval(text.replace("^", "**"), {"__builtins__": {}}, env)  # noqa: S307 - test oracle
     except (ZeroDivisionError, OverflowError, ValueError, TypeError):
