@@ -94,3 +94,14 @@ def test_statement_states_the_numbers_checked():
     assert res.status == "certified", res.message
     printed = float(res.problem.statement.rsplit("> ", 1)[1])
     assert printed == 0.12345649
+
+
+@pytest.mark.parametrize("text", ["ｘ^2", "𝑥 + 1", "ℯ^x", "x\u00a0+ 1"])
+def test_expressions_are_ascii(text):
+    """Python's parser normalises identifiers (NFKC), so "ℯ^x" parsed as e^x and a full-width
+    "ｘ" as the state x: what a reader sees need not be what is checked."""
+    from ehopt import InputError
+    from ehopt.verify.expr import parse_expression
+
+    with pytest.raises(InputError, match="ASCII"):
+        parse_expression(text, {"x": ca.SX.sym("x")})

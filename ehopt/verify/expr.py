@@ -108,6 +108,11 @@ def parse_expression(
         raise InputError(field, text, "an expression string")
     if len(text) > _MAX_LENGTH:
         raise InputError(field, text, f"an expression of at most {_MAX_LENGTH} characters")
+    if not text.isascii():
+        # Python normalises identifiers (NFKC): "ℯ^x" would silently mean e^x and a full-width
+        # "ｘ" the state x, so what a reader sees need not be what is checked
+        bad = next(c for c in text if not c.isascii())
+        raise InputError(field, text, f"an ASCII expression (not {bad!r}, U+{ord(bad):04X})")
     # "^" is a power here; Python parses it as xor with a precedence below "+", so it must be
     # rewritten before parsing ("a*b^2 + c" would otherwise mean (a*b)^(2 + c))
     source = text.strip().replace("^", "**")
