@@ -105,3 +105,17 @@ def test_expressions_are_ascii(text):
 
     with pytest.raises(InputError, match="ASCII"):
         parse_expression(text, {"x": ca.SX.sym("x")})
+
+
+def test_replay_envelope_of_a_negative_rate():
+    """V' <= V - 1 (rate -1) from V0 = 1 allows V = 1 for ever; x' = x makes V rise. The replay
+    used d*t for every rate <= 0 (V0 e^t - t here) and called the rise compatible with the claim."""
+    from ehopt.verify.claims import claim_from_dict
+
+    data = {"claim": {"system": "expression", "lyapunov": "x^2", "condition": "bound",
+                      "rate": "-1", "offset": "-1"},
+            "dynamics": {"x": "x"}, "states": {"x": [-1.0, 1.0]}}
+    res = verify_claim(claim_from_dict(data), "sound")
+    assert res.status == "refuted"
+    replay = res.counterexample["replay"]
+    assert replay["violates_claim"] and max(replay["claimed_envelope"]) <= 1.0 + 1e-12

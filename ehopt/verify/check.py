@@ -432,7 +432,9 @@ def replay(problem: Problem, x0: np.ndarray, w: np.ndarray, steps: int = 200) ->
     if problem.bound_rate is not None:
         c, d = problem.bound_rate, problem.bound_offset
         env = [
-            V0 * math.exp(-c * t) + (d / c * (1 - math.exp(-c * t)) if c > 0 else d * t) for t in ts
+            # the solution of v' = -c v + d (c < 0 too: a growth rate; c = 0: v0 + d t)
+            V0 * math.exp(-c * t) + (d / c * (1 - math.exp(-c * t)) if c != 0 else d * t)
+            for t in ts
         ]
         out["claimed_envelope"] = env
         out["violates_claim"] = bool(any(v > e for v, e in zip(Vs[1:], env[1:])))
