@@ -1,16 +1,16 @@
-"""Exact proof that an SX expression is identically zero, in rational-function arithmetic.
+"""Exact proof that an SX expression is identically zero (used for the controller reductions).
 
 Used to *prove* the controller systems' reductions (docs/verification.md, "Systems"): the
 difference between a hand-reduced right-hand side and the one automatic differentiation derives
-from the controller's own expressions is walked instruction by instruction as a rational function
-``num / den`` over *atoms* (the inputs, and every non-rational subexpression such as ``atan(K s1)``
-or ``sqrt(ps - p1)``, opaque, keyed by its operation and the canonical form of its arguments), with
-:class:`fractions.Fraction` coefficients and the denominator kept as a product of polynomial
-factors. Nothing is sampled and nothing is rounded: if the numerator expands to the zero
-polynomial, the expression is 0 at every point where every denominator factor is nonzero and every
-atom is defined, whatever values the atoms take there. The converse does not hold (atoms are
-treated as independent, no factor is divided out unless it is literally one operand), so a failure
-proves nothing either way.
+from the controller's own expressions is walked instruction by instruction as a Laurent
+polynomial with :class:`fractions.Fraction` coefficients over *atoms*: the inputs, every
+non-rational subexpression such as ``atan(K s1)`` or ``sqrt(ps - p1)`` (opaque, keyed by its
+operation and the canonical form of its arguments), and the inverse ``1/P`` of every polynomial P
+that is not a monomial (a monomial's inverse has negative exponents). Nothing is sampled and
+nothing is rounded: if the expression expands to the zero polynomial, it is 0 at every point
+where every inverted polynomial is nonzero and every atom is defined, whatever values the atoms
+take there. The converse does not hold (atoms are treated as independent; ``P * (1/P)`` is
+cancelled only where an operand contains P literally), so a failure proves nothing either way.
 """
 
 from __future__ import annotations
