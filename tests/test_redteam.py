@@ -7,6 +7,8 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from mpmath import mpf
 
 from ehopt.verify.check import verify_claim
@@ -119,3 +121,21 @@ def test_replay_envelope_of_a_negative_rate():
     assert res.status == "refuted"
     replay = res.counterexample["replay"]
     assert replay["violates_claim"] and max(replay["claimed_envelope"]) <= 1.0 + 1e-12
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(allow_nan=False, allow_infinity=False),
+       st.floats(allow_nan=False, allow_infinity=False), st.booleans())
+def test_point_sums_and_overflow_enclose_the_exact_value(a, b, subtract):
+    """Exact point sums (TwoSum) and the overflow rule: the enclosure of a +- b and of 2a always
+    contains the exact rational value (a bound at +-inf only on the outer side)."""
+    from fractions import Fraction
+
+    x, y = ca.SX.sym("x"), ca.SX.sym("y")
+    F = IntervalFunction(ca.Function("f", [x, y], [x - y if subtract else x + y, 2 * x]))
+    (s, t), (S, T) = F([np.array([a]), np.array([b])], [np.array([a]), np.array([b])])
+    exact_sum = Fraction(a) - Fraction(b) if subtract else Fraction(a) + Fraction(b)
+    for lo, hi, exact in ((s, S, exact_sum), (t, T, 2 * Fraction(a))):
+        lo, hi = float(lo[0, 0]), float(hi[0, 0])
+        assert lo <= hi and lo != np.inf and hi != -np.inf
+        assert (lo == -np.inf or Fraction(lo) <= exact) and (hi == np.inf or exact <= Fraction(hi))
