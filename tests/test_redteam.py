@@ -81,8 +81,12 @@ def test_reductions_are_proven_not_sampled(monkeypatch):
                         corrected, kind)
 
     monkeypatch.setattr(systems, "_check_error_dynamics", slightly_wrong)
-    checks = load_claim(proofs / "step1-low-speed.toml").build().system.checks
+    claim = load_claim(proofs / "step1-low-speed.toml")
+    checks = claim.build().system.checks
     assert checks["error_dynamics"]["evidence_only"] == ["s1'"]
+    # and a reduction that is only sampled never carries a certificate
+    res = verify_claim(claim, "sound")
+    assert res.status == "undecided" and "not proven" in res.message, res.message
 
 
 def test_statement_states_the_numbers_checked():

@@ -278,6 +278,13 @@ def verify_claim(
                if out.confirmation is not None and out.confirmation.kind == "domain"
                else "branch-and-bound found a violating point")
         result = refuted(out.counterexample, how)
+    elif out.status == "certified" and _evidence_only(problem):
+        # the box is closed for the reduced system, but the reduced system was only compared with
+        # the controller at sampled points: nothing a certificate rests on may be sampled
+        result = undecided(
+            f"{problem.statement} holds for the reduced system on every box, but its reduction "
+            f"of {', '.join(_evidence_only(problem))} to the controller's expressions is not "
+            "proven (only checked at sampled points), so no certificate")
     elif out.status == "certified":
         if problem.region is not None:
             from .region import inside_box
@@ -294,6 +301,12 @@ def verify_claim(
                             for k in range(min(200, out.remaining_lo.shape[1]))]
     result.leaves = out.leaves
     return result
+
+
+def _evidence_only(problem) -> list[str]:
+    """Equations of a controller system whose reduction is only sampled, not proven."""
+    checks = getattr(problem.system, "checks", None) or {}
+    return list(checks.get("error_dynamics", {}).get("evidence_only", []))
 
 
 _INTERVAL_CACHE: dict = {}
