@@ -1,4 +1,5 @@
-"""Command-line interface: ``ehopt simulate | derive | reproduce | verify | report | tune``.
+"""Command-line interface: ``ehopt simulate | derive | reproduce | verify | report | tune |
+montecarlo``.
 
 Exit codes (every subcommand lists its own in ``ehopt NAME --help``): 0 success (for
 ``verify``: certified), 1 a run failed (``verify``: refuted), 2 bad input (one line on stderr,
@@ -80,7 +81,8 @@ def _simulate_args(sub) -> None:
     p.add_argument("--controller", default="pid", help=" | ".join(controller_names()))
     p.add_argument("--params", metavar="FILE|rig",
                    help="plant parameters and rig effects: TOML with [plant] and optional [rig] "
-                   "tables, or the preset name 'rig' (docs/rig.md)")
+                   "and [nominal] (the controller's model, if it differs) tables, or the preset "
+                   "name 'rig' (docs/rig.md)")
     p.add_argument("--gains", metavar="FILE", help="controller gains, TOML with a [gains] table")
     p.add_argument(
         "--duration",
@@ -130,7 +132,8 @@ def _cmd_simulate(args) -> int:
     # states + outputs per sample, for the memory estimate: 61 + 15 for the RBF laws
     plan_run(dt=dt, duration=duration, n_signals=80, force=args.force)
     sim = Simulator(controller, dt=dt, method=args.method, rig=params.rig)
-    result = sim.run(plant, gains, scenario, duration=duration, progress=True)
+    result = sim.run(plant, gains, scenario, duration=duration, nominal=params.nominal,
+                     progress=True)
     result.metrics.update(eso_metrics(result, scenario.load_step_start, scenario.load_sine_start))
     prov = provenance(plant=plant, scenario=scenario, gains=gains, controller=controller.name,
                       rig=params.rig.to_dict(), params=params.source, method=args.method,
@@ -488,6 +491,9 @@ def build_parser() -> argparse.ArgumentParser:
     _verify_args(sub)
     _report_args(sub)
     _tune_args(sub)
+    from .robust.cli import montecarlo_args  # ehopt montecarlo (ehopt/robust/cli.py)
+
+    montecarlo_args(sub)
     return parser
 
 

@@ -172,6 +172,9 @@ def build_closed_loop(controller: str | Controller) -> ClosedLoop:
     rhs_split = ca.Function("rhs_split", [x, s_used, p], [xdot_split], ["x", "s", "p"], ["xdot"])
     signals = ca.Function("signals", [t, p], [ca.vertcat(*[s_expr[i] for i in used])],
                           ["t", "p"], ["s"])
+    # the outputs in split form too (batched simulation evaluates the signals once for all samples)
+    outputs_split = ca.Function("outputs_split", [x, s_sym, p], [y_split], ["x", "s", "p"], ["y"])
+    signals_all = ca.Function("signals_all", [t, p], [s_expr], ["t", "p"], ["s"])
     if rhs.has_free() or outputs.has_free() or rhs_split.has_free():
         raise ValueError(f"controller {ctrl.name!r} uses symbols outside its context")
     symbols = {
@@ -187,6 +190,8 @@ def build_closed_loop(controller: str | Controller) -> ClosedLoop:
         "u": u_sat,
         "rhs_split": rhs_split,
         "signals": signals,
+        "outputs_split": outputs_split,
+        "signals_all": signals_all,
         "x_plant": x_plant,
         "reference": ref_sym,
         "u_applied": u_applied,

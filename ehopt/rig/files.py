@@ -31,6 +31,9 @@ class ParamSet:
     rig: RigParams
     source: str = "defaults"
     """The ``--params`` value it was read from (a path or a preset name), or ``defaults``."""
+    nominal: PlantParams | None = None
+    """The controller's model from a ``[nominal]`` table (the worst cases of ``ehopt
+    montecarlo``), or None: the controller then models the true plant."""
 
 
 def resolve_params(spec: str | os.PathLike) -> Path:
@@ -50,7 +53,8 @@ def resolve_params(spec: str | os.PathLike) -> Path:
 
 
 def load_params(spec: str | os.PathLike | None = None) -> ParamSet:
-    """Read a params file or preset: ``[plant]`` (missing keys: defaults) and optional ``[rig]``.
+    """Read a params file or preset: ``[plant]`` (missing keys: defaults), optional ``[rig]`` and
+    optional ``[nominal]`` (the controller's model when it differs from the true plant).
 
     ``None`` gives the defaults: the paper's plant, ideal rig. A file with neither table is read as
     a bare plant table, as :meth:`PlantParams.from_toml` does.
@@ -60,15 +64,16 @@ def load_params(spec: str | os.PathLike | None = None) -> ParamSet:
     path = resolve_params(spec)
     data = read_toml(path, field="--params")
     tables = [k for k, v in data.items() if isinstance(v, dict)]
-    if not ({"plant", "rig"} & set(data)):
+    if not ({"plant", "rig", "nominal"} & set(data)):
         if tables:  # a misspelt [plnat] is a table, not a plant key
-            raise table_error(path, tables[0], ("plant", "rig"))
+            raise table_error(path, tables[0], ("plant", "rig", "nominal"))
         return ParamSet(PlantParams.from_dict(data), RigParams(), str(spec))
     for key in data:
-        if key not in ("plant", "rig"):
-            raise table_error(path, key, ("plant", "rig"))
+        if key not in ("plant", "rig", "nominal"):
+            raise table_error(path, key, ("plant", "rig", "nominal"))
     return ParamSet(
         PlantParams.from_dict(data.get("plant", {})),
         RigParams.from_dict(data.get("rig", {})),
         str(spec),
+        PlantParams.from_dict(data["nominal"]) if "nominal" in data else None,
     )

@@ -1,0 +1,236 @@
+"""Batched simulation: many true plants of one closed loop advanced by one compiled call.
+
+:class:`BatchSimulator` compiles the closed loop's step into a vectorised C kernel
+(:mod:`ehopt.robust.kernel`) that advances ``batch`` parameter sets at once, one second of output
+samples per call. Python loops over those calls only, where it checks every sample for a
+non-finite state or a chamber pressure out of range (the checks of
+:class:`ehopt.simulate.Simulator`) and accumulates the figures of each run. A run that fails stops
+counting at its last good sample, like a single run, and is reported with its time and reason.
+
+The figures equal those of :meth:`Simulator.run` on the same plant (same equations, method and
+steps) up to rounding: the vector math functions are within a few ulp of libm's.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..closedloop import ClosedLoop, build_closed_loop
+from ..errors import InputError
+from ..integrators import get_method
+from ..params import PlantParams
+from ..records import Record
+from ..scenarios import Scenario
+from .kernel import LANE_MULTIPLE, aligned_empty, build_kernel
+
+__all__ = ["BatchSimulator", "BatchResult", "METRICS"]
+
+METRICS = ("max_abs_error_m", "rms_error_m", "max_abs_u", "eso_max_error_N")
+"""Figures of each run: max |e1| [m], RMS e1 [m], max |u| [V], max |ESO error| [N] (NaN for a
+controller without an ESO). Same definitions as :func:`ehopt.results.tracking_metrics` and
+:func:`ehopt.reproduce.eso_metrics`, over every recorded sample including t = 0."""
+
+
+@dataclass
+class BatchResult:
+    """Figures of a batch of runs, one entry per plant in the order given.
+
+    Attributes
+    ----------
+    metrics : dict of str to ndarray
+        Each name of :data:`METRICS` -> one value per run (up to its last good sample).
+    status : list of str
+        ``"ok"`` or ``"failed"``.
+    message : list of str
+        ``"completed"`` or why and when the run stopped.
+    info : dict
+        Controller, scenario, method, dt, output_dt, duration, wall_s, compile_s, backend.
+    """
+
+    metrics: dict
+    status: list
+    message: list
+    info: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.status)
+
+    def row(self, i: int) -> dict:
+        """Figures, status and message of run ``i``."""
+        out = {k: float(v[i]) for k, v in self.metrics.items()}
+        return {**out, "status": self.status[i], "message": self.message[i]}
+
+
+class BatchSimulator:
+    """Compiled batched simulator of one closed loop with a fixed-step method.
+
+    Parameters
+    ----------
+    loop : ClosedLoop or str
+        The closed loop, or a controller name.
+    dt : float, optional
+        Integration step [s]; the controller's recommended step by default.
+    method : str
+        Fixed-step method name (``rk4`` by default; CVODES is not batched).
+    output_dt : float
+        Interval between checked samples [s]; rounded to a whole number of steps.
+    chunk : int
+        Output samples per compiled call (1 s at 1 kHz).
+    batch : int
+        Plants advanced together (rounded up to a multiple of 8).
+    """
+
+    def __init__(self, loop: ClosedLoop | str, *, dt: float | None = None, method: str = "rk4",
+                 output_dt: float = 1e-3, chunk: int = 1000, batch: int = 64):
+        start = time.perf_counter()
+        self.loop = build_closed_loop(loop) if isinstance(loop, str) else loop
+        dt = self.loop.controller.recommended_dt if dt is None else dt
+        for name, value in (("dt", dt), ("output_dt", output_dt)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 \
+                    or not math.isfinite(value):
+                raise InputError(name, value, "a finite number > 0 s")
+        fixed = get_method(method)
+        if fixed is None:
+            raise InputError("method", method, "a fixed-step method (the batch does not run "
+                             "cvodes)")
+        self.method, self.dt = method, float(dt)
+        self.n_sub = max(1, round(output_dt / self.dt))
+        self.output_dt = self.n_sub * self.dt
+        self.chunk = int(chunk)
+        self.batch = LANE_MULTIPLE * max(1, math.ceil(int(batch) / LANE_MULTIPLE))
+        self.has_eso = "eso_error_N" in self.loop.output_names
+        names = ["error", "u", "p1", "p2"] + (["eso_error_N"] if self.has_eso else [])
+        self._rows = {n: i for i, n in enumerate(names)}
+        self._rows["finite"] = len(names)
+        self.kernel = build_kernel(self.loop, fixed, tuple(names), finite_row=True)
+        self.compile_s = self.kernel.compile_s
+        self.setup_s = time.perf_counter() - start
+
+    def run(self, plants: list[PlantParams], gains: Record, scenario: Scenario, *,
+            nominal: PlantParams | None = None, duration: float | None = None,
+            pressure_tolerance: float | None = None, on_chunk=None) -> BatchResult:
+        """Simulate every plant with the same controller, gains, nominal model and scenario.
+
+        Parameters
+        ----------
+        plants : list of PlantParams
+            True plants, one run each.
+        gains : Record
+            Controller gains.
+        scenario : Scenario
+            Reference and load (shared by all runs).
+        nominal : PlantParams, optional
+            The controller's model; each run's true plant by default.
+        duration : float, optional
+            Simulated time [s]; the scenario's by default.
+        pressure_tolerance : float, optional
+            As in :meth:`ehopt.simulate.Simulator.run` (1 % of p_s - p_r of each plant).
+        on_chunk : callable, optional
+            Called with the number of runs times seconds simulated so far (progress).
+        """
+        duration = scenario.duration if duration is None else float(duration)
+        if not duration > 0 or not math.isfinite(duration):
+            raise InputError("duration", duration, "a finite number > 0 s")
+        start = time.perf_counter()
+        n = len(plants)
+        metrics = {k: np.full(n, np.nan) for k in METRICS}
+        status, message = ["ok"] * n, ["completed"] * n
+        for lo in range(0, n, self.batch):
+            group = plants[lo:lo + self.batch]
+            figs, st, msg = self._run_group(group, gains, scenario, nominal, duration,
+                                            pressure_tolerance, on_chunk)
+            for k in METRICS:
+                metrics[k][lo:lo + len(group)] = figs[k]
+            status[lo:lo + len(group)] = st
+            message[lo:lo + len(group)] = msg
+        info = {
+            "controller": self.loop.controller.name,
+            "scenario": scenario.name,
+            "method": self.method,
+            "dt": self.dt,
+            "output_dt": self.output_dt,
+            "duration": max(1, math.ceil(duration / self.output_dt - 1e-9)) * self.output_dt,
+            "runs": n,
+            "wall_s": time.perf_counter() - start,
+            "compile_s": self.compile_s,
+            "backend": "batched-c",
+        }
+        return BatchResult(metrics, status, message, info)
+
+    def _run_group(self, group, gains, scenario, nominal, duration, tol, on_chunk):
+        loop, B, m = self.loop, self.batch, len(group)
+        padded = list(group) + [group[-1]] * (B - m)  # padding lanes repeat the last plant
+        P = aligned_empty((loop.rhs.size1_in(2), B))
+        X = aligned_empty((loop.n_states, B))
+        for j, plant in enumerate(padded):
+            P[:, j] = loop.pack(plant, gains, scenario, nominal)
+            X[:, j] = loop.initial_state(plant, gains, scenario, nominal)
+        x_start = np.array(X)
+        lo_p = np.array([pl.return_pressure for pl in padded])
+        hi_p = np.array([pl.supply_pressure for pl in padded])
+        margin = 0.01 * (hi_p - lo_p) if tol is None else np.full(B, float(tol))
+        lo_p, hi_p = lo_p - margin, hi_p + margin
+
+        Y0 = np.asarray(loop.outputs.map(B)(np.asarray(X), 0.0, np.asarray(P)))
+        names = loop.output_names
+        e0, u0 = Y0[names.index("error")], Y0[names.index("u")]
+        max_e, sum_e2, count = np.abs(e0), e0**2, np.ones(B)
+        max_u = np.abs(u0)
+        max_eso = np.abs(Y0[names.index("eso_error_N")]) if self.has_eso else np.full(B, np.nan)
+        alive = np.ones(B, dtype=bool)
+        alive[m:] = False
+        msg = ["completed"] * B
+        r = self._rows
+        n_out = max(1, math.ceil(duration / self.output_dt - 1e-9))
+        for k in range(math.ceil(n_out / self.chunk)):
+            keep = min(self.chunk, n_out - k * self.chunk)
+            T = k * self.chunk * self.output_dt + self.output_dt * np.arange(keep)
+            Y = self.kernel.run(X, P, T, self.dt, self.n_sub)  # (keep, ny, B)
+            e, u = Y[:, r["error"]], Y[:, r["u"]]
+            p1, p2 = Y[:, r["p1"]], Y[:, r["p2"]]
+            finite = np.isfinite(Y[:, r["finite"]])
+            low = (p1 < lo_p) | (p2 < lo_p)
+            high = (p1 > hi_p) | (p2 > hi_p)
+            good = finite & ~low & ~high
+            first_bad = np.where(good.all(axis=0), keep, np.argmin(good, axis=0))
+            valid = (np.arange(keep)[:, None] < first_bad[None, :]) & alive[None, :]
+            ae = np.where(valid, np.abs(e), 0.0)
+            max_e = np.maximum(max_e, ae.max(axis=0))
+            sum_e2 += np.where(valid, e**2, 0.0).sum(axis=0)
+            count += valid.sum(axis=0)
+            max_u = np.maximum(max_u, np.where(valid, np.abs(u), 0.0).max(axis=0))
+            if self.has_eso:
+                eso = np.abs(Y[:, r["eso_error_N"]])
+                max_eso = np.maximum(max_eso, np.where(valid, eso, 0.0).max(axis=0))
+            t_end = T + self.output_dt
+            for j in np.flatnonzero(alive & (first_bad < keep)):
+                i = first_bad[j]
+                if not finite[i, j]:
+                    why = "a state is not finite"
+                elif low[i, j]:
+                    why = (f"pressure {'p1' if p1[i, j] < lo_p[j] else 'p2'} fell below the "
+                           f"return pressure (range [{lo_p[j]:.4g}, {hi_p[j]:.4g}] Pa with "
+                           f"tolerance)")
+                else:
+                    why = (f"pressure {'p1' if p1[i, j] > hi_p[j] else 'p2'} rose above the "
+                           f"supply pressure (range [{lo_p[j]:.4g}, {hi_p[j]:.4g}] Pa with "
+                           f"tolerance)")
+                msg[j] = f"{why} at t = {t_end[i]:.6g} s"
+                alive[j] = False
+                X[:, j] = x_start[:, j]  # a benign state: the lane runs on, its figures are ignored
+            if on_chunk is not None:
+                on_chunk(m * keep * self.output_dt)
+            if not alive.any():
+                break
+        figs = {
+            "max_abs_error_m": max_e[:m],
+            "rms_error_m": np.sqrt(sum_e2 / count)[:m],
+            "max_abs_u": max_u[:m],
+            "eso_max_error_N": max_eso[:m],
+        }
+        status = ["ok" if s == "completed" else "failed" for s in msg[:m]]
+        return figs, status, msg[:m]

@@ -1,0 +1,128 @@
+"""``ehopt montecarlo``: Monte Carlo over uncertain true plants (registered by ehopt/cli.py)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+from ..errors import InputError
+
+__all__ = ["montecarlo_args", "cmd_montecarlo"]
+
+
+def montecarlo_args(sub) -> None:
+    from ..controllers import controller_names
+    from ..scenarios import scenario_names
+
+    p = sub.add_parser(
+        "montecarlo",
+        help="Monte Carlo over uncertain true plants (the controller keeps its nominal model)",
+    )
+    p.add_argument("--scenario", default="high-speed",
+                   help=f"{' | '.join(scenario_names())} or a scenario .toml file")
+    p.add_argument("--controller", default="rbfsmeso-corrected", help=" | ".join(controller_names()))
+    p.add_argument("--n", type=int, default=200, metavar="N", help="number of sampled plants")
+    p.add_argument("--spread", type=float, metavar="S",
+                   help="relative spread S (uniform +-S) of bulk modulus, leakage, mass, damping, "
+                        "friction, valve gain and supply pressure")
+    p.add_argument("--spread-file", metavar="FILE",
+                   help="TOML [spread] table: per-parameter spreads and distributions (replaces "
+                        "--spread for the parameters it names)")
+    p.add_argument("--seed", type=int, default=0, metavar="K", help="sampling seed (default 0)")
+    p.add_argument("--workers", type=int, metavar="W",
+                   help="local worker processes (default: the number of cores)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on this Dask distributed scheduler (tcp://host:8786) instead")
+    p.add_argument("--params", metavar="FILE", help="nominal plant, TOML with a [plant] table "
+                   "(an ideal rig: the batched simulator has no rig effects)")
+    p.add_argument("--gains", metavar="FILE", help="controller gains, TOML with a [gains] table")
+    p.add_argument("--duration", type=float, metavar="S", help="simulated time per run [s]")
+    p.add_argument("--dt", type=float, metavar="S",
+                   help="integration step [s] (default: the controller's recommended step)")
+    p.add_argument("--batch", type=int, default=64, metavar="B",
+                   help="samples per job and compiled call (default 64; figures do not depend "
+                        "on it)")
+    p.add_argument("--out", metavar="DIR", type=Path, help="write JSON, CSV, histograms and the "
+                   "worst cases as plant files")
+    p.add_argument("--json", action="store_true", help="print the JSON summary")
+    p.set_defaults(func=cmd_montecarlo)
+
+
+def _spec(args):
+    from ..cli import _controller_and_gains
+    from ..params import PlantParams
+    from ..scenarios import load_scenario
+    from .montecarlo import MonteCarloSpec
+    from ..rig import load_params
+    from .spreads import SpreadSet
+
+    for name, value, lo in (("--n", args.n, 1), ("--seed", args.seed, 0),
+                            ("--batch", args.batch, 1)):
+        if value < lo:
+            raise InputError(name, value, f"a whole number >= {lo}")
+    if args.workers is not None and args.workers < 1:
+        raise InputError("--workers", args.workers, "a whole number >= 1")
+    for name, value in (("--duration", args.duration), ("--dt", args.dt)):
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise InputError(name, value, "a finite number > 0 s")
+    if args.spread is None and args.spread_file is None:
+        raise InputError("--spread", None, "a relative spread (e.g. 0.2) or a --spread-file")
+    spreads = SpreadSet()
+    if args.spread is not None:
+        spreads = SpreadSet.uniform(args.spread)
+    if args.spread_file is not None:
+        spreads = spreads.merged(SpreadSet.from_toml(args.spread_file))
+    controller, gains = _controller_and_gains(args.controller, args.gains)
+    layout = controller.layout.to_dict() if hasattr(controller, "layout") else None
+    nominal = PlantParams()
+    if args.params is not None:
+        params = load_params(args.params)
+        if not params.rig.is_ideal:
+            raise InputError("--params", args.params, "a params file without rig effects (the "
+                             "batched Monte Carlo simulates the ideal plant only; docs/robust.md)")
+        nominal = params.plant
+    return MonteCarloSpec(
+        controller=controller.name, gains=gains, scenario=load_scenario(args.scenario),
+        nominal=nominal, spreads=spreads, n=args.n, seed=args.seed, layout=layout,
+        dt=args.dt, duration=args.duration, batch=args.batch,
+    )
+
+
+def cmd_montecarlo(args) -> int:
+    from .montecarlo import run_montecarlo
+    from .output import check_out_dir, summary, write_result
+
+    spec = _spec(args)  # every input checked before any work
+    if args.out is not None:
+        check_out_dir(args.out)
+    res = run_montecarlo(spec, workers=args.workers, scheduler=args.scheduler, progress=True)
+    if args.out is not None:
+        data, _ = write_result(res, args.out, gains_file=args.gains)
+    else:
+        data = summary(res, gains_file=args.gains)
+    if args.json:
+        print(json.dumps(data))
+    else:
+        q = data["quantiles"]
+        nom = data["nominal"] or {}
+
+        def mm(v):
+            return "-" if v is None else f"{1e3 * v:.4g}"
+
+        print(f"{spec.controller} / {spec.scenario.name}: {spec.n} plants, "
+              f"{data['counts']['failed']} failed, {data['wall_s']:.3g} s "
+              f"({data['workers']} workers)")
+        e = q["max_abs_error_m"]
+        print(f"  max |e1| [mm]: median {mm(e['median'])}, 95 % {mm(e['p95'])}, "
+              f"99 % {mm(e['p99'])}, max {mm(e['max'])}; nominal plant "
+              f"{mm(nom.get('max_abs_error_m'))}")
+        for w in data["worst"][:1]:
+            if w["command"]:
+                print(f"  worst case: {w['command']}")
+        if args.out is not None:
+            print(f"  written to {args.out}/")
+    for f in data["failed"]:
+        print(f"ehopt montecarlo: sample {f['index']} failed: {f['message']}", file=sys.stderr)
+    return 0

@@ -1,0 +1,278 @@
+"""Compile and load the batched step kernel (see :mod:`ehopt.robust.ccode`).
+
+The kernel advances ``N`` closed loops (one parameter vector each, structure of arrays) through
+``n_samples`` output samples of ``n_sub`` fixed steps, and records selected outputs after each
+sample. It is built from the closed loop's split right-hand side and time signals, the same
+Functions :class:`ehopt.simulate.Simulator` compiles, so a batched run and a single run integrate
+the same equations with the same steps.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from ..errors import CompileError
+from ..jit import _compiler_id, cache_dir, compiler
+from .ccode import MATH_SIMD, lane_body
+
+__all__ = ["Kernel", "build_kernel", "aligned_empty", "step_functions", "KERNEL_FLAGS", "LANE_MULTIPLE"]
+
+KERNEL_FLAGS = ("-O3", "-march=native", "-fopenmp-simd", "-fno-math-errno", "-fPIC", "-shared")
+"""No -ffast-math: it would let the compiler assume finite numbers and reorder sums."""
+
+LANE_MULTIPLE = 8
+"""Batches are padded to a multiple of 8 samples (the widest vector, AVX-512), so every sample
+goes through the vector loop and gets the same numbers whatever its position in the batch."""
+
+_PTR = ctypes.POINTER(ctypes.c_double)
+
+
+def aligned_empty(shape) -> np.ndarray:
+    """A C-contiguous float array starting on a 64-byte boundary (the kernel's vector loads)."""
+    n = int(np.prod(shape))
+    raw = np.empty(n + 8)
+    off = (-raw.ctypes.data % 64) // 8
+    return raw[off:off + n].reshape(shape)
+
+
+def _stage_times(method) -> list[float]:
+    """The distinct stage offsets c of a fixed-step method (signals are needed at t + c h)."""
+    seen: list[float] = []
+    x = ca.SX.sym("x")
+
+    def f(xs, c):
+        if c not in seen:
+            seen.append(c)
+        return xs
+
+    method.step(f, x, ca.SX.sym("h"))
+    return seen
+
+
+def step_functions(loop, method, outputs: tuple[str, ...], finite_row: bool = False):
+    """SX Functions of one step and of the recorded outputs, with the time signals as inputs.
+
+    Returns ``(step, out, signals, signals_all, stages)``: ``step(x, s_c..., h, p) -> x_next``
+    with one signal vector per stage offset in ``stages``; ``out(x, s, p) -> y`` (the rows named
+    in ``outputs``); ``signals(t, p)`` and ``signals_all(t, p)``, the scenario's signals used by
+    the dynamics and by the outputs.
+    """
+    F, S = loop.symbols["rhs_split"], loop.symbols["signals"]
+    Yf, Sall = loop.symbols["outputs_split"], loop.symbols["signals_all"]
+    nx, npar, ns = loop.n_states, loop.rhs.size1_in(2), S.size1_out(0)
+    stages = _stage_times(method)
+    x, h, p = ca.SX.sym("x", nx), ca.SX.sym("h"), ca.SX.sym("p", npar)
+    s = {c: ca.SX.sym(f"s{k}", ns) for k, c in enumerate(stages)}
+    x_next = method.step(lambda xs, c: F(xs, s[c], p), x, h)
+    step = ca.Function("step", [x, *s.values(), h, p], [x_next])
+    unknown = [n for n in outputs if n not in loop.output_names and n not in loop.state_names]
+    if unknown:
+        raise ValueError(f"no such output: {', '.join(unknown)}")
+    s_all = ca.SX.sym("s_all", Sall.size1_out(0))
+    y = Yf(x, s_all, p)
+    rows = [y[loop.output_names.index(n)] if n in loop.output_names else x[loop.index(n)]
+            for n in outputs]
+    if finite_row:  # sum of all states: not finite as soon as one state is not
+        rows.append(ca.sum1(x))
+    out = ca.Function("out", [x, s_all, p], [ca.vertcat(*rows)])
+    tt, pp = ca.SX.sym("t"), ca.SX.sym("p", npar)
+    sig = ca.Function("sig", [tt, pp], [S(tt, pp)])
+    sig_all = ca.Function("sig_all", [tt, pp], [Sall(tt, pp)])
+    return step, out, sig, sig_all, stages
+
+
+def _source(step, out, sig, sig_all, stages) -> str:
+    decl = "\n".join(
+        f"#pragma omp declare simd notinbranch\nextern double {name}(double);"
+        for name in MATH_SIMD
+        if name not in ("pow", "atan2")
+    )
+    decl += "\n#pragma omp declare simd notinbranch\nextern double pow(double, double);"
+    k = len(stages)
+    s_names = [f"S{j}" for j in range(k)]
+    step_body = lane_body(step, ["X", *s_names, "HS", "P"], ["XN"],
+                          [True, *([False] * k), False, True])
+    out_body = lane_body(out, ["X", "SO", "P"], ["Y"], [True, False, True])
+    sig_body = lane_body(sig, ["TS", "P0"], ["S"], [False, False], out_lanes=False)
+    sig_all_body = lane_body(sig_all, ["TS", "P0"], ["S"], [False, False], out_lanes=False)
+    ns, ns_all = sig.size1_out(0), sig_all.size1_out(0)
+    s_args = ", ".join(f"const double* restrict S{j}" for j in range(k))
+    stage_calls = "\n".join(
+        f"      signals(t + {c!r} * h, P0, SG + {j * ns});" for j, c in enumerate(stages)
+    )
+    stage_ptrs = ", ".join(f"SG + {j * ns}" for j in range(k))
+    return f"""/* generated by ehopt.robust.kernel: batched closed-loop steps */
+#include <math.h>
+#include <string.h>
+typedef double casadi_real;
+{decl}
+
+/* the scenario's time signals: shared by all samples, evaluated once per stage time */
+static void signals(const double t, const double* restrict P0, double* restrict S) {{
+  const long N = 1, i = 0;
+  const double TS[1] = {{t}};
+  (void) N; (void) i;
+{sig_body}
+}}
+
+static void signals_all(const double t, const double* restrict P0, double* restrict S) {{
+  const long N = 1, i = 0;
+  const double TS[1] = {{t}};
+  (void) N; (void) i;
+{sig_all_body}
+}}
+
+static void step_all(const long N, {s_args}, const double h,
+                     const double* restrict X, const double* restrict P, double* restrict XN) {{
+  const double HS[1] = {{h}};
+  #pragma omp simd aligned(X, P, XN: 64)
+  for (long i = 0; i < N; ++i) {{
+{step_body}
+  }}
+}}
+
+static void out_all(const long N, const double* restrict SO, const double* restrict X,
+                    const double* restrict P, double* restrict Y) {{
+  #pragma omp simd aligned(X, P, Y: 64)
+  for (long i = 0; i < N; ++i) {{
+{out_body}
+  }}
+}}
+
+/* X (nx*N) is advanced in place; W is scratch of the same size; T holds the start time of each
+   output sample; P0 is the parameter vector of any sample (its scenario block is shared); Y
+   receives ny*N values per sample. */
+int ehopt_batch(long N, long nx, long ny, long n_samples, long n_sub, const double* T, double h,
+                double* X, double* W, const double* P, const double* P0, double* Y) {{
+  double* a = X;
+  double* b = W;
+  double SG[{max(1, k * ns)}];
+  double SO[{max(1, ns_all)}];
+  for (long k = 0; k < n_samples; ++k) {{
+    for (long j = 0; j < n_sub; ++j) {{
+      const double t = T[k] + h * (double) j;
+{stage_calls}
+      step_all(N, {stage_ptrs}, h, a, P, b);
+      double* tmp = a; a = b; b = tmp;
+    }}
+    signals_all(T[k] + h * (double) n_sub, P0, SO);
+    out_all(N, SO, a, P, Y + k * ny * N);
+  }}
+  if (a != X) memcpy(X, a, sizeof(double) * nx * N);
+  return 0;
+}}
+"""
+
+
+@dataclass
+class Kernel:
+    """A loaded batched kernel.
+
+    Attributes
+    ----------
+    nx, ny, npar : int
+        States, recorded outputs and parameters per sample.
+    library : Path
+        The shared library.
+    compile_s : float
+        Seconds spent compiling now (0 when found in the cache).
+    """
+
+    nx: int
+    ny: int
+    npar: int
+    library: Path
+    compile_s: float
+    _fn: object = None
+
+    def run(self, X: np.ndarray, P: np.ndarray, T: np.ndarray, h: float, n_sub: int) -> np.ndarray:
+        """Advance ``X`` (nx, N; C-contiguous, modified in place) through ``len(T)`` samples.
+
+        Returns the outputs, shape (len(T), ny, N).
+        """
+        N = X.shape[1]
+        if X.shape != (self.nx, N) or P.shape != (self.npar, N) or N % LANE_MULTIPLE:
+            raise ValueError("X must be (nx, N) and P (npar, N) with N a multiple of 8")
+        if not (X.flags.c_contiguous and P.flags.c_contiguous):
+            raise ValueError("X and P must be C-contiguous")
+        T = np.ascontiguousarray(T, dtype=float)
+        for a in (X, P):
+            if a.ctypes.data % 64:
+                raise ValueError("X and P must start on a 64-byte boundary (use aligned_empty)")
+        W = aligned_empty(X.shape)
+        Y = aligned_empty((len(T), self.ny, N))
+        P0 = np.ascontiguousarray(P[:, 0])
+        self._fn(N, self.nx, self.ny, len(T), int(n_sub), T.ctypes.data_as(_PTR), float(h),
+                 X.ctypes.data_as(_PTR), W.ctypes.data_as(_PTR), P.ctypes.data_as(_PTR),
+                 P0.ctypes.data_as(_PTR), Y.ctypes.data_as(_PTR))
+        return Y
+
+
+def build_kernel(loop, method, outputs: tuple[str, ...], *, finite_row: bool = False,
+                 name: str = "batch") -> Kernel:
+    """Generate, compile (or fetch from the cache) and load the kernel of a closed loop.
+
+    Parameters
+    ----------
+    loop : ClosedLoop
+        The closed loop (its split right-hand side, outputs and time signals are used).
+    method : FixedStep
+        Integration method (see :mod:`ehopt.integrators`).
+    outputs : tuple of str
+        Output or state names recorded after each output sample.
+    finite_row : bool
+        Also record the sum of all states (non-finite as soon as any state is).
+
+    Raises
+    ------
+    CompileError
+        Without a working C compiler (the batched simulator needs one; the single-run simulator
+        falls back to CasADi's virtual machine instead).
+    """
+    cc = compiler()
+    if cc is None:
+        raise CompileError("the batched simulator needs a C compiler (set CC or install gcc)")
+    step, out, sig, sig_all, stages = step_functions(loop, method, outputs, finite_row)
+    source = _source(step, out, sig, sig_all, stages)
+    key = hashlib.sha256(
+        "\0".join([source, _compiler_id(cc), " ".join(KERNEL_FLAGS), ca.__version__]).encode()
+    ).hexdigest()[:20]
+    folder = cache_dir()
+    library = folder / f"{name}_{key}.so"
+    start = time.perf_counter()
+    compiled_now = False
+    if not library.exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            src = Path(tmp) / f"{name}.c"
+            src.write_text(source)
+            target = Path(tmp) / library.name
+            proc = subprocess.run([cc, *KERNEL_FLAGS, str(src), "-o", str(target), "-lmvec",
+                                   "-lm"], capture_output=True, text=True)
+            if proc.returncode != 0:
+                raise CompileError(f"{cc} failed on the batched kernel: "
+                                   f"{proc.stderr.strip()[:400]}")
+            os.replace(target, library)  # atomic: concurrent workers never load a partial file
+        compiled_now = True
+    lib = ctypes.CDLL(str(library))
+    fn = lib.ehopt_batch
+    fn.restype = ctypes.c_int
+    fn.argtypes = [ctypes.c_long] * 5 + [_PTR, ctypes.c_double, _PTR, _PTR, _PTR, _PTR, _PTR]
+    return Kernel(
+        nx=step.size1_in(0),
+        ny=out.size1_out(0),
+        npar=step.size1_in(step.n_in() - 1),
+        library=library,
+        compile_s=time.perf_counter() - start if compiled_now else 0.0,
+        _fn=fn,
+    )

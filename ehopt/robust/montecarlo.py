@@ -1,0 +1,260 @@
+"""Monte Carlo over uncertain true plants: sampling, workers, quantiles.
+
+:func:`run_montecarlo` draws ``n`` true plants from a :class:`~ehopt.robust.spreads.SpreadSet`
+around the nominal plant (sample ``i`` from ``SeedSequence([seed, i])``), splits the indices into
+jobs of ``batch`` samples, runs each job with a :class:`~ehopt.robust.batch.BatchSimulator` (in
+this process, in local worker processes, or on a Dask cluster, :mod:`ehopt.robust.dask_runner`)
+and reassembles the figures by sample index. The controller always keeps the nominal model.
+Because a sample's plant depends only on (seed, index) and every sample runs through the same
+vector code whatever its batch, the figures do not depend on the worker count or the job size.
+
+The output (:meth:`MonteCarloResult.write`, fields in ``docs/robust.md``) is written by
+:mod:`ehopt.robust.output`.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError
+from ..params import PlantParams
+from ..progress import Progress
+from ..records import Record
+from ..scenarios import Scenario
+from .batch import METRICS, BatchSimulator
+from .spreads import SpreadSet
+
+__all__ = ["MonteCarloSpec", "MonteCarloResult", "run_montecarlo", "run_job", "QUANTILES",
+           "job_indices"]
+
+QUANTILES = {"median": 0.5, "p95": 0.95, "p99": 0.99, "max": 1.0}
+"""Quantiles reported for each figure, over the runs that completed."""
+
+
+@dataclass(frozen=True)
+class MonteCarloSpec:
+    """Everything a worker needs to run any subset of the samples (plain, picklable data).
+
+    Attributes
+    ----------
+    controller : str
+        Registered controller name.
+    gains : Record
+        The controller's gains.
+    scenario : Scenario
+        Reference and load.
+    nominal : PlantParams
+        The controller's model, and the centre of the spreads.
+    spreads : SpreadSet
+        Spreads of the true plant.
+    n : int
+        Number of samples.
+    seed : int
+        Seed of the sampling.
+    layout : dict, optional
+        RBF layout of the controller (the ``[rbf]`` table of a gains file).
+    dt : float, optional
+        Integration step [s] (the controller's recommended step by default).
+    duration : float, optional
+        Simulated time [s] (the scenario's by default).
+    batch : int
+        Samples per job (and per compiled call).
+    """
+
+    controller: str
+    gains: Record
+    scenario: Scenario
+    nominal: PlantParams
+    spreads: SpreadSet
+    n: int
+    seed: int = 0
+    layout: dict | None = None
+    dt: float | None = None
+    duration: float | None = None
+    batch: int = 64
+
+    def __post_init__(self):
+        for name, lo in (("n", 1), ("seed", 0), ("batch", 1)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+                raise InputError(name, v, f"a whole number >= {lo}")
+        self.spreads.check(self.nominal)
+
+    def plant(self, index: int) -> PlantParams:
+        """True plant of sample ``index``."""
+        return self.spreads.sample(self.nominal, self.seed, index)
+
+    def controller_instance(self):
+        from ..controllers import get_controller
+        from ..controllers.rbf import RBFLayout
+
+        ctrl = get_controller(self.controller)
+        if self.layout is not None:
+            ctrl = type(ctrl)(layout=RBFLayout.from_dict(self.layout))
+        return ctrl
+
+
+_SIMULATORS: dict = {}
+
+
+def simulator_for(spec: MonteCarloSpec) -> BatchSimulator:
+    """The batched simulator of a spec, built once per process (workers reuse it)."""
+    from ..closedloop import build_closed_loop
+
+    key = (spec.controller, repr(spec.layout), spec.dt, spec.batch)
+    if key not in _SIMULATORS:
+        loop = build_closed_loop(spec.controller_instance())
+        _SIMULATORS[key] = BatchSimulator(loop, dt=spec.dt, batch=spec.batch)
+    return _SIMULATORS[key]
+
+
+def run_job(spec: MonteCarloSpec, indices: list[int]) -> dict:
+    """Run the samples ``indices`` (index -1: the nominal plant); figures by position."""
+    sim = simulator_for(spec)
+    plants = [spec.nominal if i < 0 else spec.plant(i) for i in indices]
+    res = sim.run(plants, spec.gains, spec.scenario, nominal=spec.nominal,
+                  duration=spec.duration)
+    return {
+        "indices": list(indices),
+        "metrics": {k: v.tolist() for k, v in res.metrics.items()},
+        "status": res.status,
+        "message": res.message,
+        "wall_s": res.info["wall_s"],
+        "info": res.info,
+    }
+
+
+def job_indices(n: int, batch: int) -> list[list[int]]:
+    """Sample indices split into jobs of at most ``batch``."""
+    return [list(range(lo, min(n, lo + batch))) for lo in range(0, n, batch)]
+
+
+@dataclass
+class MonteCarloResult:
+    """Figures of every sample, in index order, and how they were computed."""
+
+    spec: MonteCarloSpec
+    metrics: dict
+    status: list
+    message: list
+    nominal: dict
+    info: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> np.ndarray:
+        return np.array([s == "ok" for s in self.status])
+
+    def quantiles(self) -> dict:
+        """``{figure: {median, p95, p99, max}}`` over the completed runs (NaN if none)."""
+        ok = self.ok
+        out = {}
+        for k in METRICS:
+            v = np.asarray(self.metrics[k])[ok]
+            v = v[np.isfinite(v)]
+            out[k] = {q: (float(np.quantile(v, p)) if v.size else float("nan"))
+                      for q, p in QUANTILES.items()}
+        return out
+
+    def worst(self, count: int = 3) -> list[int]:
+        """Indices of the completed runs with the largest max |e1|, worst first."""
+        e = np.asarray(self.metrics["max_abs_error_m"], dtype=float)
+        idx = np.flatnonzero(self.ok & np.isfinite(e))
+        return [int(i) for i in idx[np.argsort(-e[idx], kind="stable")][:count]]
+
+    def failed(self) -> list[int]:
+        return [i for i, s in enumerate(self.status) if s != "ok"]
+
+
+def _local_pool(workers: int):
+    # fork shares the compiled kernel already loaded by the parent; spawn elsewhere
+    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+    return ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context(method))
+
+
+def run_montecarlo(spec: MonteCarloSpec, *, workers: int | None = None,
+                   scheduler: str | None = None, progress: bool = False) -> MonteCarloResult:
+    """Run every sample of ``spec`` and the nominal plant.
+
+    Parameters
+    ----------
+    spec : MonteCarloSpec
+        What to run.
+    workers : int, optional
+        Local worker processes (default: the number of cores); 1 runs in this process. With a
+        ``scheduler``, ignored (the cluster has its own workers).
+    scheduler : str, optional
+        Address of a Dask distributed scheduler (``tcp://host:8786``), or a
+        ``distributed.Client``.
+    progress : bool
+        Draw a progress bar on a terminal.
+    """
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise InputError("workers", workers, "a whole number >= 1")
+    start = time.perf_counter()
+    jobs = job_indices(spec.n, spec.batch)
+    jobs.append([-1])  # the nominal plant, for the ratio of the worst case to it
+    n_workers = workers or os.cpu_count() or 1
+    bar = Progress(spec.n + 1, f"montecarlo {spec.controller}/{spec.scenario.name}",
+                   enabled=progress)
+    done = 0
+    results = []
+    if scheduler is not None:
+        from .dask_runner import run_jobs_dask
+
+        def tick(r):
+            nonlocal done
+            done += len(r["indices"])
+            bar.update(done)
+
+        results, n_workers = run_jobs_dask(scheduler, spec, jobs, on_result=tick)
+    elif n_workers == 1 or len(jobs) == 1:
+        n_workers = 1
+        for job in jobs:
+            results.append(run_job(spec, job))
+            done += len(job)
+            bar.update(done)
+    else:
+        simulator_for(spec)  # compile once, in the parent: the workers find it loaded or cached
+        n_workers = min(n_workers, len(jobs))
+        with _local_pool(n_workers) as pool:
+            futures = [pool.submit(run_job, spec, job) for job in jobs]
+            for fut in as_completed(futures):
+                r = fut.result()
+                results.append(r)
+                done += len(r["indices"])
+                bar.update(done)
+    bar.close()
+    metrics = {k: np.full(spec.n, np.nan) for k in METRICS}
+    status, message = ["missing"] * spec.n, ["not run"] * spec.n
+    nominal = None
+    for r in results:
+        for pos, i in enumerate(r["indices"]):
+            row = {k: r["metrics"][k][pos] for k in METRICS}
+            if i < 0:
+                nominal = {**row, "status": r["status"][pos], "message": r["message"][pos]}
+                continue
+            for k in METRICS:
+                metrics[k][i] = row[k]
+            status[i], message[i] = r["status"][pos], r["message"][pos]
+    info = dict(next(r["info"] for r in results))
+    info.pop("runs", None)
+    info.update({
+        "wall_s": time.perf_counter() - start,
+        "workers": n_workers,
+        "scheduler": None if scheduler is None else str(getattr(scheduler, "scheduler", None)
+                                                          and scheduler.scheduler.address
+                                                          or scheduler),
+        "jobs": len(jobs),
+        "batch": spec.batch,
+        "compute_s": float(sum(r["wall_s"] for r in results)),
+    })
+    info["runs_per_s"] = (spec.n + 1) / info["wall_s"] if info["wall_s"] > 0 else math.inf
+    return MonteCarloResult(spec, metrics, status, message, nominal, info)
