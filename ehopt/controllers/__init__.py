@@ -1,5 +1,6 @@
 """Controllers, registered by name: see :mod:`ehopt.controllers.base` for the contract."""
 
+from .adaptive import AdaptiveGains, RBFSMESOAdaptive
 from .backstepping import (
     RBFSMESO,
     CorrectedGains,
@@ -26,6 +27,8 @@ __all__ = [
     "RBFSMESO",
     "RBFSMESOCorrected",
     "RBFSMESOPrinted",
+    "AdaptiveGains",
+    "RBFSMESOAdaptive",
     "derive_backstepping",
     "RBFBasis",
     "RBFLayout",
