@@ -35,8 +35,9 @@ def montecarlo_args(sub) -> None:
                    help="local worker processes (default: the number of cores)")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on this Dask distributed scheduler (tcp://host:8786) instead")
-    p.add_argument("--params", metavar="FILE", help="nominal plant, TOML with a [plant] table "
-                   "(an ideal rig: the batched simulator has no rig effects)")
+    p.add_argument("--params", metavar="FILE|rig",
+                   help="nominal plant ([plant]) and rig effects ([rig]) or the preset 'rig'; with "
+                        "rig effects each run is one call of the rig's sampled loop (slower)")
     p.add_argument("--gains", metavar="FILE", help="controller gains, TOML with a [gains] table")
     p.add_argument("--duration", type=float, metavar="S", help="simulated time per run [s]")
     p.add_argument("--dt", type=float, metavar="S",
@@ -76,17 +77,12 @@ def _spec(args):
         spreads = spreads.merged(SpreadSet.from_toml(args.spread_file))
     controller, gains = _controller_and_gains(args.controller, args.gains)
     layout = controller.layout.to_dict() if hasattr(controller, "layout") else None
-    nominal = PlantParams()
-    if args.params is not None:
-        params = load_params(args.params)
-        if not params.rig.is_ideal:
-            raise InputError("--params", args.params, "a params file without rig effects (the "
-                             "batched Monte Carlo simulates the ideal plant only; docs/robust.md)")
-        nominal = params.plant
+    params = load_params(args.params)
+    nominal = params.plant if args.params is not None else PlantParams()
     return MonteCarloSpec(
         controller=controller.name, gains=gains, scenario=load_scenario(args.scenario),
         nominal=nominal, spreads=spreads, n=args.n, seed=args.seed, layout=layout,
-        dt=args.dt, duration=args.duration, batch=args.batch,
+        dt=args.dt, duration=args.duration, batch=args.batch, rig=params.rig,
     )
 
 

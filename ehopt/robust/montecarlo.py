@@ -27,6 +27,7 @@ from ..errors import InputError
 from ..params import PlantParams
 from ..progress import Progress
 from ..records import Record
+from ..rig.params import RigParams
 from ..scenarios import Scenario
 from .batch import METRICS, BatchSimulator
 from .spreads import SpreadSet
@@ -66,6 +67,10 @@ class MonteCarloSpec:
         Simulated time [s] (the scenario's by default).
     batch : int
         Samples per job (and per compiled call).
+    rig : RigParams, optional
+        Rig effects of every run (ideal by default). A non-ideal rig, or spreads on rig fields,
+        runs each sample with the rig's compiled sampled loop (:class:`ehopt.simulate.Simulator`,
+        one call per run) instead of the batched kernel, which models the ideal loop only.
     """
 
     controller: str
@@ -79,13 +84,24 @@ class MonteCarloSpec:
     dt: float | None = None
     duration: float | None = None
     batch: int = 64
+    rig: RigParams | None = None
 
     def __post_init__(self):
         for name, lo in (("n", 1), ("seed", 0), ("batch", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
                 raise InputError(name, v, f"a whole number >= {lo}")
-        self.spreads.check(self.nominal)
+        self.spreads.check(self.nominal, self.rig)
+
+    @property
+    def batched(self) -> bool:
+        """Whether the runs go through the batched kernel (ideal rig, no rig spreads)."""
+        return (self.rig is None or self.rig.is_ideal) and not self.spreads.rig_spreads
+
+    def rig_of(self, index: int) -> RigParams:
+        """Rig of sample ``index`` (index -1: the nominal run, with the rig as given)."""
+        rig = RigParams() if self.rig is None else self.rig
+        return rig if index < 0 else self.spreads.sample_rig(rig, self.seed, index)
 
     def plant(self, index: int) -> PlantParams:
         """True plant of sample ``index``."""
@@ -104,23 +120,60 @@ class MonteCarloSpec:
 _SIMULATORS: dict = {}
 
 
-def simulator_for(spec: MonteCarloSpec) -> BatchSimulator:
-    """The batched simulator of a spec, built once per process (workers reuse it)."""
+def simulator_for(spec: MonteCarloSpec):
+    """The simulator of a spec, built once per process (workers reuse it): batched, or the rig's
+    single-run simulator."""
     from ..closedloop import build_closed_loop
 
-    key = (spec.controller, repr(spec.layout), spec.dt, spec.batch)
+    rig_key = None if spec.batched else spec.rig_of(-1).structure()
+    key = (spec.controller, repr(spec.layout), spec.dt, spec.batch, rig_key)
     if key not in _SIMULATORS:
         loop = build_closed_loop(spec.controller_instance())
-        _SIMULATORS[key] = BatchSimulator(loop, dt=spec.dt, batch=spec.batch)
+        if spec.batched:
+            _SIMULATORS[key] = BatchSimulator(loop, dt=spec.dt, batch=spec.batch)
+        else:
+            from ..simulate import Simulator
+
+            dt = loop.controller.recommended_dt if spec.dt is None else spec.dt
+            _SIMULATORS[key] = Simulator(loop.controller, dt=dt, rig=spec.rig_of(-1))
     return _SIMULATORS[key]
+
+
+def _run_single(sim, spec: MonteCarloSpec, indices: list[int]):
+    """The rig path: one compiled sampled-loop call per run (no batched rig kernel yet)."""
+    from ..reproduce import eso_metrics
+    from .batch import BatchResult
+
+    start = time.perf_counter()
+    metrics = {k: np.full(len(indices), np.nan) for k in METRICS}
+    status, message = [], []
+    sc = spec.scenario
+    for pos, i in enumerate(indices):
+        plant = spec.nominal if i < 0 else spec.plant(i)
+        r = sim.run(plant, spec.gains, sc, nominal=spec.nominal, duration=spec.duration,
+                    rig=spec.rig_of(i))
+        figs = {**r.metrics, **eso_metrics(r, sc.load_step_start, sc.load_sine_start)}
+        for k in METRICS:
+            metrics[k][pos] = figs.get(k, np.nan)
+        status.append(r.status)
+        message.append(r.message)
+    info = {"controller": spec.controller, "scenario": sc.name, "method": sim.method,
+            "dt": sim.dt, "output_dt": sim.output_dt,
+            "duration": float(r.info["duration"]) if r.ok else spec.duration,
+            "wall_s": time.perf_counter() - start, "compile_s": sim.compile_s,
+            "backend": f"{sim.backend} (rig, one call per run)"}
+    return BatchResult(metrics, status, message, info)
 
 
 def run_job(spec: MonteCarloSpec, indices: list[int]) -> dict:
     """Run the samples ``indices`` (index -1: the nominal plant); figures by position."""
     sim = simulator_for(spec)
-    plants = [spec.nominal if i < 0 else spec.plant(i) for i in indices]
-    res = sim.run(plants, spec.gains, spec.scenario, nominal=spec.nominal,
-                  duration=spec.duration)
+    if spec.batched:
+        plants = [spec.nominal if i < 0 else spec.plant(i) for i in indices]
+        res = sim.run(plants, spec.gains, spec.scenario, nominal=spec.nominal,
+                      duration=spec.duration)
+    else:
+        res = _run_single(sim, spec, indices)
     return {
         "indices": list(indices),
         "metrics": {k: v.tolist() for k, v in res.metrics.items()},

@@ -73,6 +73,10 @@ def _rerun_command(res: MonteCarloResult, params_file: str, gains_file: str | No
     return cmd
 
 
+def _rig_info(res: MonteCarloResult) -> dict | None:
+    return None if res.spec.rig is None else res.spec.rig.to_dict()
+
+
 def summary(res: MonteCarloResult, *, worst_files: dict | None = None,
             gains_file: str | None = None) -> dict:
     """The JSON summary (field names in docs/robust.md)."""
@@ -106,6 +110,7 @@ def summary(res: MonteCarloResult, *, worst_files: dict | None = None,
         "worst": worst,
         "failed": failed,
         "units": UNITS,
+        "rig": _rig_info(res),
         **{k: res.info[k] for k in ("method", "dt", "output_dt", "duration", "backend",
                                      "workers", "scheduler", "jobs", "batch", "wall_s",
                                      "compute_s", "runs_per_s")},
@@ -113,8 +118,13 @@ def summary(res: MonteCarloResult, *, worst_files: dict | None = None,
 
 
 def _changed(res: MonteCarloResult, i: int) -> dict:
-    plant = res.spec.plant(i)
-    return {p: getattr(plant, p) for p in res.spec.spreads.parameters}
+    plant, out = res.spec.plant(i), {}
+    rig = None if res.spec.batched else res.spec.rig_of(i)
+    for s in res.spec.spreads.spreads:
+        out[s.parameter] = getattr(rig if s.on_rig else plant, s.parameter)
+    if rig is not None:
+        out["rig_seed"] = rig.seed
+    return out
 
 
 def _histograms(res: MonteCarloResult, folder: Path) -> list[str]:
@@ -149,10 +159,10 @@ def _samples_csv(res: MonteCarloResult) -> str:
     buf = io.StringIO()
     buf.write(",".join(cols) + "\n")
     for i in range(res.spec.n):
-        plant = res.spec.plant(i)
+        changed = _changed(res, i)
         vals = [str(i), res.status[i]]
         vals += [repr(float(res.metrics[k][i])) for k in METRICS]
-        vals += [repr(float(getattr(plant, p))) for p in params]
+        vals += [repr(float(changed[p])) for p in params]
         buf.write(",".join(vals) + "\n")
     return buf.getvalue()
 
@@ -172,8 +182,9 @@ def write_result(res: MonteCarloResult, out: str | os.PathLike, *,
         for i in res.failed():
             worst_files[i] = f"failed-sample-{i}.toml"
         for i, name in worst_files.items():
+            rig = None if res.spec.batched else res.spec.rig_of(i)
             write_plant_file(
-                tmp / name, res.spec.plant(i), res.spec.nominal,
+                tmp / name, res.spec.plant(i), res.spec.nominal, rig=rig,
                 comment=(f"ehopt montecarlo: sample {i} of seed {res.spec.seed} "
                          f"({res.status[i]}: {res.message[i]})\n[plant] is the true plant, "
                          "[nominal] the controller's model"),

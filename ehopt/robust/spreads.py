@@ -27,8 +27,10 @@ import numpy as np
 from ..errors import InputError
 from ..params import PlantParams
 from ..records import read_toml
+from ..rig.params import RigParams
 
 __all__ = [
+    "RIG_PARAMETERS",
     "Spread",
     "SpreadSet",
     "DEFAULT_PARAMETERS",
@@ -62,12 +64,23 @@ DEFAULT_PARAMETERS = (
 (through the spool gain k_i, to which k_u is proportional) and supply pressure."""
 
 
+RIG_PARAMETERS = ("valve_bandwidth", "valve_damping", "noise_position", "noise_pressure",
+                  "noise_bandwidth")
+"""Rig fields a spread may vary (the numeric, non-structural ones; see :mod:`ehopt.rig`)."""
+
+
 def _field_name(name: str) -> str:
-    field = ALIASES.get(name, name)
-    if field not in PlantParams.names():
-        valid = ", ".join([*PlantParams.names(), *ALIASES])
-        raise InputError(f"spread.{name}", name, f"a plant parameter: one of {valid}")
+    field = ALIASES.get(name, name) if isinstance(name, str) else name
+    if field not in PlantParams.names() and field not in RIG_PARAMETERS:
+        valid = ", ".join([*PlantParams.names(), *ALIASES, *RIG_PARAMETERS])
+        raise InputError(f"spread.{name}", name, f"a plant or rig parameter: one of {valid}")
     return field
+
+
+def _order(parameter: str) -> int:
+    names = PlantParams.names()
+    return names.index(parameter) if parameter in names else len(names) + RIG_PARAMETERS.index(
+        parameter)
 
 
 @dataclass(frozen=True)
@@ -77,7 +90,8 @@ class Spread:
     Attributes
     ----------
     parameter : str
-        :class:`PlantParams` field name.
+        :class:`PlantParams` field name, or a rig field of :data:`RIG_PARAMETERS` (which varies
+        the ``[rig]`` table of the run: valve bandwidth and damping, noise levels).
     relative : float
         Relative half-width (uniform) or standard deviation (normal) [-], in [0, 1).
     distribution : str
@@ -104,6 +118,10 @@ class Spread:
         if self.distribution not in DISTRIBUTIONS:
             raise InputError(f"{label}.distribution", self.distribution,
                              f"one of {', '.join(DISTRIBUTIONS)}")
+
+    @property
+    def on_rig(self) -> bool:
+        return self.parameter in RIG_PARAMETERS
 
     def factor(self, z: float) -> float:
         """Multiplier of the nominal value for a standard draw ``z``."""
@@ -136,10 +154,8 @@ class SpreadSet:
             if s.parameter in seen:
                 raise InputError(f"spread.{s.parameter}", s.relative, "one spread per parameter")
             seen.add(s.parameter)
-        order = PlantParams.names()
-        object.__setattr__(
-            self, "spreads", tuple(sorted(self.spreads, key=lambda s: order.index(s.parameter)))
-        )
+        object.__setattr__(self, "spreads", tuple(sorted(self.spreads,
+                                                          key=lambda s: _order(s.parameter))))
 
     @classmethod
     def uniform(cls, relative: float, parameters=DEFAULT_PARAMETERS,
@@ -189,13 +205,30 @@ class SpreadSet:
     def parameters(self) -> tuple[str, ...]:
         return tuple(s.parameter for s in self.spreads)
 
-    def check(self, nominal: PlantParams) -> None:
+    @property
+    def plant_spreads(self) -> tuple[Spread, ...]:
+        return tuple(s for s in self.spreads if not s.on_rig)
+
+    @property
+    def rig_spreads(self) -> tuple[Spread, ...]:
+        return tuple(s for s in self.spreads if s.on_rig)
+
+    def check(self, nominal: PlantParams, rig: RigParams | None = None) -> None:
         """Raise :class:`InputError` before any run if a spread can leave a field's valid range.
 
         Both extremes of every spread are applied (one parameter at a time, and all together),
-        and the resulting plants validated.
+        and the resulting plants (and rigs) validated.
         """
-        for s in self.spreads:
+        rig = RigParams() if rig is None else rig
+        for s in self.rig_spreads:
+            for f in s.extremes():
+                try:
+                    rig.replace(**{s.parameter: getattr(rig, s.parameter) * f})
+                except InputError as exc:
+                    raise InputError(f"spread.{s.parameter}", s.relative,
+                                     f"a spread keeping rig.{s.parameter} valid "
+                                     f"({exc.expected})") from None
+        for s in self.plant_spreads:
             for f in s.extremes():
                 value = getattr(nominal, s.parameter) * f
                 try:
@@ -208,7 +241,7 @@ class SpreadSet:
         for pick in (0, 1):
             try:
                 nominal.replace(**{s.parameter: getattr(nominal, s.parameter) * s.extremes()[pick]
-                                   for s in self.spreads})
+                                   for s in self.plant_spreads})
             except InputError as exc:
                 raise InputError(exc.field, exc.value,
                                  f"{exc.expected} at the extreme of the spreads") from None
@@ -228,7 +261,21 @@ class SpreadSet:
         """The true plant of sample ``index``."""
         z = self.draws(seed, index)
         return nominal.replace(**{s.parameter: getattr(nominal, s.parameter) * s.factor(zk)
-                                  for s, zk in zip(self.spreads, z)})
+                                  for s, zk in zip(self.spreads, z) if not s.on_rig})
+
+    def sample_rig(self, rig: RigParams, seed: int, index: int) -> RigParams:
+        """The rig of sample ``index``: spreads applied and its own noise seed.
+
+        The noise seed is drawn from ``SeedSequence([seed, index])`` too, so the noise of a
+        sample does not depend on batching either; an ideal rig is returned unchanged.
+        """
+        if rig.is_ideal and not self.rig_spreads:
+            return rig
+        z = self.draws(seed, index)
+        changes = {s.parameter: getattr(rig, s.parameter) * s.factor(zk)
+                   for s, zk in zip(self.spreads, z) if s.on_rig}
+        noise_seed = int(np.random.SeedSequence([int(seed), int(index), 1]).generate_state(1)[0])
+        return rig.replace(**changes, seed=noise_seed)
 
     def to_list(self) -> list[dict]:
         return [s.to_dict() for s in self.spreads]
