@@ -23,7 +23,8 @@ once with :class:`ehopt.simulate.Simulator`: RMS of the networks' outputs (``f2_
 adaptation removes, ``1 - worst(adaptive) / worst(gamma = 0)``.
 
 Writes ``rbf_adaptation.json``, ``rbf_adaptation.md`` and ``rbf_adaptation.png`` (worst case
-against the gamma scale). ``--short``: 2 s runs, 8 samples, a reduced sweep (for the tests).
+against the gamma scale). ``--short``: 2 s runs, 8 samples, only ``rbfsmeso-adaptive`` and its
+ablation (for the tests).
 """
 
 from __future__ import annotations
@@ -101,7 +102,7 @@ def main(argv=None) -> int:
     duration = 2.0 if args.short else None
     n = 8 if args.short else args.n
     n_paper = 8 if args.short else args.n_paper
-    scales = [0, 1] if args.short else [0, 1, 1e2, 1e3, 1e4]  # times the paper's gammas
+    scales = [] if args.short else [0, 1, 1e2, 1e3, 1e4]  # times the paper's gammas
     base = get_controller("rbfsmeso-corrected").default_gains()
     rows = []
     for k in scales:
@@ -148,8 +149,8 @@ def main(argv=None) -> int:
     text = "\n".join(lines) + "\n"
     atomic_write_text(args.out / "rbf_adaptation.md", text)
     fig, ax = plt.subplots(figsize=(6, 4))
-    sweep = [r for r in rows[: len(scales)]]
-    xs = [max(s, 1e-1) for s in scales]
+    sweep = rows[: len(scales)] if scales else [ablation, adaptive]
+    xs = [max(s, 1e-1) for s in scales] if scales else [1e-1, 1e4]
     ax.loglog(xs, [1e6 * r["max_m"] for r in sweep], "o-", label="worst sampled plant")
     ax.loglog(xs, [1e6 * r["nominal_m"] for r in sweep], "s--", label="nominal plant")
     ax.set_xlabel("gamma / paper's gamma (0 plotted at 0.1)")

@@ -1,0 +1,53 @@
+"""The Monte Carlo benchmark and the robustness studies run in their short modes (never rot).
+
+Accuracy and structure checks only: wall times depend on the (shared) machine and are never
+asserted on.
+"""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(script: str, out: Path) -> None:
+    subprocess.run([sys.executable, str(ROOT / script), "--short", "--out", str(out)],
+                   check=True, capture_output=True, text=True, timeout=600)
+
+
+def test_montecarlo_benchmark_short(tmp_path):
+    _run("benchmarks/bench_montecarlo.py", tmp_path)
+    data = json.loads((tmp_path / "montecarlo_benchmark.json").read_text())
+    assert data["mode"] == "short" and data["machine"]["cpu_count"] >= 1
+    t = data["targets"]["pid"]
+    assert t["n"] == 16 and t["failed"] == 0 and t["workers"] == 2
+    assert [r["n"] for r in data["scaling_n"]] == [8, 16]
+    assert [r["workers"] for r in data["scaling_workers"]] == [1, 2]
+    # the same samples give the same worst case whatever the worker count
+    w1, w2 = data["scaling_workers"]
+    assert w1["max_abs_error_m_max"] == w2["max_abs_error_m_max"]
+    assert "| pid |" in (tmp_path / "montecarlo_benchmark.md").read_text()
+
+
+def test_rbf_adaptation_study_short(tmp_path):
+    _run("studies/rbf_adaptation.py", tmp_path)
+    data = json.loads((tmp_path / "rbf_adaptation.json").read_text())
+    adaptive, ablation = data["rows"]
+    assert adaptive["changes"] == {} and ablation["changes"] == {"gamma_f2": 0.0, "gamma_g": 0.0}
+    share = data["network_share"]
+    assert share["f2_network_rms_over_f2_hat_rms"] > 0  # the networks moved
+    assert share["max_abs_error_m"] > 0
+    assert (tmp_path / "rbf_adaptation.png").stat().st_size > 1000
+
+
+def test_rig_effects_study_short(tmp_path):
+    _run("studies/rig_effects.py", tmp_path)
+    data = json.loads((tmp_path / "rig_effects.json").read_text())
+    effects = {r["effect"] for r in data["effects"]}
+    assert effects == {"ideal", "valve", "noise", "sampling"}
+    assert all(r["status"] == "ok" for r in data["effects"])
+    assert {q["rig"] for q in data["spread_quantiles"]} == {"ideal", "preset"}
+    assert data["paper_rig_m"]["pid/low-speed"] == 1.181e-3
+    assert (tmp_path / "rig_effects.png").stat().st_size > 1000
