@@ -27,7 +27,6 @@ import json
 import os
 import platform
 import resource
-import time
 from datetime import UTC, datetime
 from pathlib import Path
 

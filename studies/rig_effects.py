@@ -35,8 +35,6 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
-
 from ehopt import PlantParams, Simulator, load_scenario
 from ehopt.controllers import get_controller
 from ehopt.plotting import plt, save_figure
@@ -121,7 +119,7 @@ def main(argv=None) -> int:
     preset = load_params("rig")
     qrows = []
     for c in controllers:
-        for s, sc in scenarios.items():
+        for sc in scenarios.values():
             qrows.append(quantiles(c, sc, spread, n, duration))
             qrows.append(quantiles(c, sc, rig_spread, n_rig, duration, rig=preset.rig,
                                    nominal=preset.plant))

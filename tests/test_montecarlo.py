@@ -20,7 +20,10 @@ from ehopt.robust.spreads import Spread
 HIGH = load_scenario("high-speed")
 
 
-def _spec(n=12, batch=8, duration=0.5, spread=SpreadSet.uniform(0.2), seed=5):
+SPREAD = SpreadSet.uniform(0.2)
+
+
+def _spec(n=12, batch=8, duration=0.5, spread=SPREAD, seed=5):
     return MonteCarloSpec("pid", PIDGains(), HIGH, PlantParams(), spread, n, seed=seed,
                           duration=duration, batch=batch)
 

@@ -22,7 +22,8 @@ def montecarlo_args(sub) -> None:
     )
     p.add_argument("--scenario", default="high-speed",
                    help=f"{' | '.join(scenario_names())} or a scenario .toml file")
-    p.add_argument("--controller", default="rbfsmeso-corrected", help=" | ".join(controller_names()))
+    p.add_argument("--controller", default="rbfsmeso-corrected",
+                   help=" | ".join(controller_names()))
     p.add_argument("--n", type=int, default=200, metavar="N", help="number of sampled plants")
     p.add_argument("--spread", type=float, metavar="S",
                    help="relative spread S (uniform +-S) of bulk modulus, leakage, mass, damping, "
@@ -54,9 +55,9 @@ def montecarlo_args(sub) -> None:
 def _spec(args):
     from ..cli import _controller_and_gains
     from ..params import PlantParams
+    from ..rig import load_params
     from ..scenarios import load_scenario
     from .montecarlo import MonteCarloSpec
-    from ..rig import load_params
     from .spreads import SpreadSet
 
     for name, value, lo in (("--n", args.n, 1), ("--seed", args.seed, 0),

@@ -25,7 +25,8 @@ from ..errors import CompileError
 from ..jit import _compiler_id, cache_dir, compiler
 from .ccode import MATH_SIMD, lane_body
 
-__all__ = ["Kernel", "build_kernel", "aligned_empty", "step_functions", "KERNEL_FLAGS", "LANE_MULTIPLE"]
+__all__ = ["Kernel", "build_kernel", "aligned_empty", "step_functions", "KERNEL_FLAGS",
+           "LANE_MULTIPLE"]
 
 KERNEL_FLAGS = ("-O3", "-march=native", "-fopenmp-simd", "-fno-math-errno", "-fPIC", "-shared")
 """No -ffast-math: it would let the compiler assume finite numbers and reorder sums."""

@@ -1,4 +1,4 @@
-"""Params files of single runs: ``[plant]`` (true plant), ``[nominal]`` (controller's model), ``[rig]``.
+"""Params files of single runs: ``[plant]`` (true), ``[nominal]`` (controller's model), ``[rig]``.
 
 ``ehopt simulate --params FILE`` (:func:`ehopt.rig.load_params`) gives the controller the
 ``[nominal]`` model when the file has one. The worst cases of ``ehopt montecarlo`` are written in
