@@ -41,6 +41,25 @@ def test_batched_figures_equal_single_runs():
     assert res.status == ["ok"] * 3
 
 
+def test_batched_rig_runs_equal_single_runs():
+    from ehopt.rig import load_params
+
+    preset = load_params("rig")
+    spreads = SpreadSet.from_dict({"valve_bandwidth": 0.3, "noise_pressure": 0.5,
+                                   "spool_gain": 0.2})
+    plants = [spreads.sample(preset.plant, 2, i) for i in range(2)]
+    rigs = [spreads.sample_rig(preset.rig, 2, i) for i in range(2)]
+    assert rigs[0].seed != rigs[1].seed and rigs[0].valve_bandwidth != 100.0
+    batch = BatchSimulator("pid", batch=8, rig=preset.rig)
+    res = batch.run(plants, PIDGains(), HIGH, nominal=preset.plant, duration=0.5, rigs=rigs)
+    sim = Simulator("pid", dt=1e-4, rig=preset.rig)
+    for i in range(2):
+        one = sim.run(plants[i], PIDGains(), HIGH, nominal=preset.plant, duration=0.5,
+                      rig=rigs[i])
+        for k in ("max_abs_error_m", "rms_error_m", "max_abs_u"):
+            assert res.metrics[k][i] == pytest.approx(one.metrics[k], rel=1e-9)
+
+
 def test_same_seed_same_numbers_whatever_workers_and_batch():
     a = run_montecarlo(_spec(batch=8), workers=1)
     b = run_montecarlo(_spec(batch=16), workers=2)

@@ -24,6 +24,7 @@ from ..errors import InputError
 from ..integrators import get_method
 from ..params import PlantParams
 from ..records import Record
+from ..rig.params import RigParams
 from ..scenarios import Scenario
 from .kernel import LANE_MULTIPLE, aligned_empty, build_kernel
 
@@ -65,6 +66,15 @@ class BatchResult:
         return {**out, "status": self.status[i], "message": self.message[i]}
 
 
+def _noise_block(rigs, n_samples: int, period: float) -> np.ndarray:
+    from ..rig.noise import noise_sequence
+
+    out = aligned_empty((n_samples, 3, len(rigs)))
+    for j, r in enumerate(rigs):
+        out[:, :, j] = noise_sequence(r, n_samples, period)
+    return out
+
+
 class BatchSimulator:
     """Compiled batched simulator of one closed loop with a fixed-step method.
 
@@ -82,11 +92,17 @@ class BatchSimulator:
         Output samples per compiled call (1 s at 1 kHz).
     batch : int
         Plants advanced together (rounded up to a multiple of 8).
+    rig : RigParams, optional
+        Rig effects (docs/rig.md). A non-ideal rig compiles the batched kernel of the sampled
+        loop (:mod:`ehopt.robust.rigkernel`); its structure (valve order, sample rate, velocity)
+        is fixed, the other fields may differ per run (``run(..., rigs=...)``).
     """
 
     def __init__(self, loop: ClosedLoop | str, *, dt: float | None = None, method: str = "rk4",
-                 output_dt: float = 1e-3, chunk: int = 1000, batch: int = 64):
+                 output_dt: float = 1e-3, chunk: int = 1000, batch: int = 64,
+                 rig: RigParams | None = None):
         start = time.perf_counter()
+        self.rig = RigParams() if rig is None else rig
         self.loop = build_closed_loop(loop) if isinstance(loop, str) else loop
         dt = self.loop.controller.recommended_dt if dt is None else dt
         for name, value in (("dt", dt), ("output_dt", output_dt)):
@@ -106,13 +122,35 @@ class BatchSimulator:
         names = ["error", "u", "p1", "p2"] + (["eso_error_N"] if self.has_eso else [])
         self._rows = {n: i for i, n in enumerate(names)}
         self._rows["finite"] = len(names)
-        self.kernel = build_kernel(self.loop, fixed, tuple(names), finite_row=True)
+        if self.rig.is_ideal:
+            self.kernel = build_kernel(self.loop, fixed, tuple(names), finite_row=True)
+        else:
+            self._init_rig(fixed, tuple(names))
         self.compile_s = self.kernel.compile_s
         self.setup_s = time.perf_counter() - start
 
+    def _init_rig(self, fixed, names) -> None:
+        from ..rig.loop import build_sampled_loop
+        from .rigkernel import build_rig_kernel
+
+        period = self.rig.control_period(self.dt)
+        n_c = round(period / self.dt)
+        if n_c < 1 or abs(period / self.dt - n_c) > 1e-9 * max(1.0, n_c):
+            raise InputError("rig.sample_rate", self.rig.sample_rate,
+                             f"a rate whose period is a whole number of steps dt = {self.dt:g} s")
+        if self.n_sub % n_c:
+            raise InputError("rig.sample_rate", self.rig.sample_rate,
+                             f"a controller period dividing the output interval "
+                             f"{self.output_dt:g} s (batched rig runs)")
+        self.n_c, self.per_output, self.period = n_c, self.n_sub // n_c, period
+        self.loop = build_sampled_loop(self.loop.controller, valve_order=self.rig.valve_order,
+                                       velocity=self.rig.velocity)
+        self.kernel = build_rig_kernel(self.loop, fixed, n_c, names)
+
     def run(self, plants: list[PlantParams], gains: Record, scenario: Scenario, *,
             nominal: PlantParams | None = None, duration: float | None = None,
-            pressure_tolerance: float | None = None, on_chunk=None) -> BatchResult:
+            pressure_tolerance: float | None = None, on_chunk=None,
+            rigs: list[RigParams] | None = None) -> BatchResult:
         """Simulate every plant with the same controller, gains, nominal model and scenario.
 
         Parameters
@@ -131,6 +169,8 @@ class BatchSimulator:
             As in :meth:`ehopt.simulate.Simulator.run` (1 % of p_s - p_r of each plant).
         on_chunk : callable, optional
             Called with the number of runs times seconds simulated so far (progress).
+        rigs : list of RigParams, optional
+            The rig of each run (same structure as the simulator's); the simulator's by default.
         """
         duration = scenario.duration if duration is None else float(duration)
         if not duration > 0 or not math.isfinite(duration):
@@ -139,10 +179,18 @@ class BatchSimulator:
         n = len(plants)
         metrics = {k: np.full(n, np.nan) for k in METRICS}
         status, message = ["ok"] * n, ["completed"] * n
+        rigs = [self.rig] * n if rigs is None else list(rigs)
+        if len(rigs) != n:
+            raise InputError("rigs", len(rigs), f"one rig per plant ({n})")
+        for r in rigs:
+            if r.structure() != self.rig.structure() or r.is_ideal != self.rig.is_ideal:
+                raise InputError("rig", r.structure(),
+                                 f"the simulator's structure {self.rig.structure()}")
         for lo in range(0, n, self.batch):
             group = plants[lo:lo + self.batch]
             figs, st, msg = self._run_group(group, gains, scenario, nominal, duration,
-                                            pressure_tolerance, on_chunk)
+                                            pressure_tolerance, on_chunk,
+                                            rigs[lo:lo + self.batch])
             for k in METRICS:
                 metrics[k][lo:lo + len(group)] = figs[k]
             status[lo:lo + len(group)] = st
@@ -157,17 +205,25 @@ class BatchSimulator:
             "runs": n,
             "wall_s": time.perf_counter() - start,
             "compile_s": self.compile_s,
-            "backend": "batched-c",
+            "backend": "batched-c" if self.rig.is_ideal else "batched-c (rig)",
         }
         return BatchResult(metrics, status, message, info)
 
-    def _run_group(self, group, gains, scenario, nominal, duration, tol, on_chunk):
+    def _noise(self, rigs, n_chunks: int) -> np.ndarray:
+        """Each lane's noise sequence (its own seed), laid out (controller sample, 3, lane)."""
+        return _noise_block(rigs, n_chunks * self.chunk * self.per_output, self.period)
+
+    def _run_group(self, group, gains, scenario, nominal, duration, tol, on_chunk, rigs):
         loop, B, m = self.loop, self.batch, len(group)
         padded = list(group) + [group[-1]] * (B - m)  # padding lanes repeat the last plant
-        P = aligned_empty((loop.rhs.size1_in(2), B))
+        rigs = list(rigs) + [rigs[-1]] * (B - m)
+        P = aligned_empty((self.kernel.npar, B))
         X = aligned_empty((loop.n_states, B))
         for j, plant in enumerate(padded):
-            P[:, j] = loop.pack(plant, gains, scenario, nominal)
+            if self.rig.is_ideal:
+                P[:, j] = loop.pack(plant, gains, scenario, nominal)
+            else:
+                P[:, j] = loop.pack(plant, gains, scenario, rigs[j], nominal)
             X[:, j] = loop.initial_state(plant, gains, scenario, nominal)
         x_start = np.array(X)
         lo_p = np.array([pl.return_pressure for pl in padded])
@@ -186,10 +242,19 @@ class BatchSimulator:
         msg = ["completed"] * B
         r = self._rows
         n_out = max(1, math.ceil(duration / self.output_dt - 1e-9))
-        for k in range(math.ceil(n_out / self.chunk)):
+        n_chunks = math.ceil(n_out / self.chunk)
+        noise = None if self.rig.is_ideal else self._noise(rigs, n_chunks)
+        for k in range(n_chunks):
             keep = min(self.chunk, n_out - k * self.chunk)
             T = k * self.chunk * self.output_dt + self.output_dt * np.arange(keep)
-            Y = self.kernel.run(X, P, T, self.dt, self.n_sub)  # (keep, ny, B)
+            if noise is None:
+                Y = self.kernel.run(X, P, T, self.dt, self.n_sub)  # (keep, ny, B)
+            else:  # the rig's sample and output times, as ehopt.rig.sampled computes them
+                t0, q = k * self.chunk * self.output_dt, self.per_output
+                TQ = t0 + (self.dt * self.n_c) * np.arange(keep * q)
+                TO = t0 + (self.dt * self.n_sub) * np.arange(1, keep + 1)
+                lo = k * self.chunk * q
+                Y = self.kernel.run_rig(X, P, TQ, TO, self.dt, q, noise[lo:lo + keep * q])
             e, u = Y[:, r["error"]], Y[:, r["u"]]
             p1, p2 = Y[:, r["p1"]], Y[:, r["p2"]]
             finite = np.isfinite(Y[:, r["finite"]])

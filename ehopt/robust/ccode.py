@@ -77,6 +77,7 @@ def lane_body(
     outputs: list[str],
     lanes: list[bool],
     out_lanes: bool = True,
+    cos_as_sin: bool = False,
 ) -> str:
     """C statements evaluating ``f`` for lane ``i`` (loop variable) of arrays of stride ``N``.
 
@@ -91,6 +92,9 @@ def lane_body(
         by all samples (``[k]``).
     out_lanes : bool
         Whether the outputs hold one value per sample (else ``[k]``: a scalar function).
+    cos_as_sin : bool
+        Write ``cos(a)`` as ``sin(a + pi/2)``: GCC fuses sin and cos of one argument into a
+        ``sincos`` call, which has no vector variant and stops vectorisation (1e-16 |a| apart).
     """
     decls, stmts = function_body(f)
     if len(inputs) != f.n_in() or len(outputs) != f.n_out() or len(lanes) != f.n_in():
@@ -111,6 +115,8 @@ def lane_body(
         for name in _HELPERS:
             if name in s:
                 s = _call(name, s)
+        if cos_as_sin:
+            s = re.sub(r"\bcos\((\w+)\)", r"sin((\1)+1.5707963267948966)", s)
         if "arg[" in s or "res[" in s or "w[" in s or "iw[" in s:
             raise ValueError(f"unexpected statement in generated code: {s}")
         out.append("    " + s)

@@ -92,13 +92,18 @@ def step_functions(loop, method, outputs: tuple[str, ...], finite_row: bool = Fa
     return step, out, sig, sig_all, stages
 
 
-def _source(step, out, sig, sig_all, stages) -> str:
+def simd_declarations() -> str:
+    """Declare the libm functions with vector variants, so loops calling them vectorise."""
     decl = "\n".join(
         f"#pragma omp declare simd notinbranch\nextern double {name}(double);"
         for name in MATH_SIMD
         if name not in ("pow", "atan2")
     )
-    decl += "\n#pragma omp declare simd notinbranch\nextern double pow(double, double);"
+    return decl + "\n#pragma omp declare simd notinbranch\nextern double pow(double, double);"
+
+
+def _source(step, out, sig, sig_all, stages) -> str:
+    decl = simd_declarations()
     k = len(stages)
     s_names = [f"S{j}" for j in range(k)]
     step_body = lane_body(step, ["X", *s_names, "HS", "P"], ["XN"],
@@ -195,21 +200,15 @@ class Kernel:
     library: Path
     compile_s: float
     _fn: object = None
+    rig: bool = False
 
     def run(self, X: np.ndarray, P: np.ndarray, T: np.ndarray, h: float, n_sub: int) -> np.ndarray:
         """Advance ``X`` (nx, N; C-contiguous, modified in place) through ``len(T)`` samples.
 
         Returns the outputs, shape (len(T), ny, N).
         """
-        N = X.shape[1]
-        if X.shape != (self.nx, N) or P.shape != (self.npar, N) or N % LANE_MULTIPLE:
-            raise ValueError("X must be (nx, N) and P (npar, N) with N a multiple of 8")
-        if not (X.flags.c_contiguous and P.flags.c_contiguous):
-            raise ValueError("X and P must be C-contiguous")
+        N = _check(self, X, P)
         T = np.ascontiguousarray(T, dtype=float)
-        for a in (X, P):
-            if a.ctypes.data % 64:
-                raise ValueError("X and P must start on a 64-byte boundary (use aligned_empty)")
         W = aligned_empty(X.shape)
         Y = aligned_empty((len(T), self.ny, N))
         P0 = np.ascontiguousarray(P[:, 0])
@@ -217,6 +216,50 @@ class Kernel:
                  X.ctypes.data_as(_PTR), W.ctypes.data_as(_PTR), P.ctypes.data_as(_PTR),
                  P0.ctypes.data_as(_PTR), Y.ctypes.data_as(_PTR))
         return Y
+
+    def run_rig(self, X, P, TQ, TO, h: float, per_output: int, NZ) -> np.ndarray:
+        """See :func:`run_rig` (rig kernels only)."""
+        return run_rig(self, X, P, TQ, TO, h, per_output, NZ)
+
+
+def _check(kernel, X, P):
+    N = X.shape[1]
+    if X.shape != (kernel.nx, N) or P.shape != (kernel.npar, N) or N % LANE_MULTIPLE:
+        raise ValueError("X must be (nx, N) and P (npar, N) with N a multiple of 8")
+    for a in (X, P):
+        if not a.flags.c_contiguous or a.ctypes.data % 64:
+            raise ValueError("X and P must be C-contiguous from a 64-byte boundary "
+                             "(use aligned_empty)")
+    return N
+
+
+def run_rig(kernel, X, P, TQ, TO, h: float, per_output: int, NZ) -> np.ndarray:
+    """Advance a rig kernel through ``len(TO)`` output samples of ``per_output`` controller
+    samples each (start times ``TQ``; noise ``NZ`` of shape (len(TQ), 3, N), aligned)."""
+    N = _check(kernel, X, P)
+    TQ = np.ascontiguousarray(TQ, dtype=float)
+    TO = np.ascontiguousarray(TO, dtype=float)
+    if NZ.shape != (len(TQ), 3, N) or NZ.ctypes.data % 64 or len(TQ) != per_output * len(TO):
+        raise ValueError("noise must be (controller samples, 3, N), aligned")
+    W = aligned_empty(X.shape)
+    Y = aligned_empty((len(TO), kernel.ny, N))
+    P0 = np.ascontiguousarray(P[:, 0])
+    kernel._fn(N, kernel.nx, kernel.ny, len(TO), int(per_output), TQ.ctypes.data_as(_PTR),
+               TO.ctypes.data_as(_PTR), float(h), X.ctypes.data_as(_PTR), W.ctypes.data_as(_PTR),
+               P.ctypes.data_as(_PTR), P0.ctypes.data_as(_PTR), NZ.ctypes.data_as(_PTR),
+               Y.ctypes.data_as(_PTR))
+    return Y
+
+
+def load_library(library: Path, symbol: str, rig: bool = False):
+    """The kernel's C entry point, with its argument types."""
+    fn = getattr(ctypes.CDLL(str(library)), symbol)
+    fn.restype = ctypes.c_int
+    if rig:
+        fn.argtypes = [ctypes.c_long] * 5 + [_PTR, _PTR, ctypes.c_double] + [_PTR] * 6
+    else:
+        fn.argtypes = [ctypes.c_long] * 5 + [_PTR, ctypes.c_double, _PTR, _PTR, _PTR, _PTR, _PTR]
+    return fn
 
 
 def build_kernel(loop, method, outputs: tuple[str, ...], *, finite_row: bool = False,
@@ -265,10 +308,7 @@ def build_kernel(loop, method, outputs: tuple[str, ...], *, finite_row: bool = F
                                    f"{proc.stderr.strip()[:400]}")
             os.replace(target, library)  # atomic: concurrent workers never load a partial file
         compiled_now = True
-    lib = ctypes.CDLL(str(library))
-    fn = lib.ehopt_batch
-    fn.restype = ctypes.c_int
-    fn.argtypes = [ctypes.c_long] * 5 + [_PTR, ctypes.c_double, _PTR, _PTR, _PTR, _PTR, _PTR]
+    fn = load_library(library, "ehopt_batch")
     return Kernel(
         nx=step.size1_in(0),
         ny=out.size1_out(0),

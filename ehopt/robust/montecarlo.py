@@ -68,9 +68,9 @@ class MonteCarloSpec:
     batch : int
         Samples per job (and per compiled call).
     rig : RigParams, optional
-        Rig effects of every run (ideal by default). A non-ideal rig, or spreads on rig fields,
-        runs each sample with the rig's compiled sampled loop (:class:`ehopt.simulate.Simulator`,
-        one call per run) instead of the batched kernel, which models the ideal loop only.
+        Rig effects of every run (ideal by default), batched with the kernel of the sampled loop
+        (:mod:`ehopt.robust.rigkernel`). Only a controller period that does not divide the output
+        interval falls back to one :class:`ehopt.simulate.Simulator` call per run.
     """
 
     controller: str
@@ -94,9 +94,9 @@ class MonteCarloSpec:
         self.spreads.check(self.nominal, self.rig)
 
     @property
-    def batched(self) -> bool:
-        """Whether the runs go through the batched kernel (ideal rig, no rig spreads)."""
-        return (self.rig is None or self.rig.is_ideal) and not self.spreads.rig_spreads
+    def has_rig(self) -> bool:
+        """Whether the runs have rig effects (a non-ideal rig or spreads on rig fields)."""
+        return not ((self.rig is None or self.rig.is_ideal) and not self.spreads.rig_spreads)
 
     def rig_of(self, index: int) -> RigParams:
         """Rig of sample ``index`` (index -1: the nominal run, with the rig as given)."""
@@ -125,17 +125,20 @@ def simulator_for(spec: MonteCarloSpec):
     single-run simulator."""
     from ..closedloop import build_closed_loop
 
-    rig_key = None if spec.batched else spec.rig_of(-1).structure()
-    key = (spec.controller, repr(spec.layout), spec.dt, spec.batch, rig_key)
+    rig = spec.rig_of(-1)
+    key = (spec.controller, repr(spec.layout), spec.dt, spec.batch, rig.structure(),
+           rig.is_ideal)
     if key not in _SIMULATORS:
         loop = build_closed_loop(spec.controller_instance())
-        if spec.batched:
-            _SIMULATORS[key] = BatchSimulator(loop, dt=spec.dt, batch=spec.batch)
-        else:
-            from ..simulate import Simulator
+        try:
+            _SIMULATORS[key] = BatchSimulator(loop, dt=spec.dt, batch=spec.batch, rig=rig)
+        except InputError:
+            if rig.is_ideal:
+                raise
+            from ..simulate import Simulator  # a controller period the batch cannot hold
 
             dt = loop.controller.recommended_dt if spec.dt is None else spec.dt
-            _SIMULATORS[key] = Simulator(loop.controller, dt=dt, rig=spec.rig_of(-1))
+            _SIMULATORS[key] = Simulator(loop.controller, dt=dt, rig=rig)
     return _SIMULATORS[key]
 
 
@@ -168,10 +171,11 @@ def _run_single(sim, spec: MonteCarloSpec, indices: list[int]):
 def run_job(spec: MonteCarloSpec, indices: list[int]) -> dict:
     """Run the samples ``indices`` (index -1: the nominal plant); figures by position."""
     sim = simulator_for(spec)
-    if spec.batched:
+    if isinstance(sim, BatchSimulator):
         plants = [spec.nominal if i < 0 else spec.plant(i) for i in indices]
+        rigs = [spec.rig_of(i) for i in indices]
         res = sim.run(plants, spec.gains, spec.scenario, nominal=spec.nominal,
-                      duration=spec.duration)
+                      duration=spec.duration, rigs=rigs)
     else:
         res = _run_single(sim, spec, indices)
     return {

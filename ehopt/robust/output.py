@@ -119,7 +119,7 @@ def summary(res: MonteCarloResult, *, worst_files: dict | None = None,
 
 def _changed(res: MonteCarloResult, i: int) -> dict:
     plant, out = res.spec.plant(i), {}
-    rig = None if res.spec.batched else res.spec.rig_of(i)
+    rig = res.spec.rig_of(i) if res.spec.has_rig else None
     for s in res.spec.spreads.spreads:
         out[s.parameter] = getattr(rig if s.on_rig else plant, s.parameter)
     if rig is not None:
@@ -182,7 +182,7 @@ def write_result(res: MonteCarloResult, out: str | os.PathLike, *,
         for i in res.failed():
             worst_files[i] = f"failed-sample-{i}.toml"
         for i, name in worst_files.items():
-            rig = None if res.spec.batched else res.spec.rig_of(i)
+            rig = res.spec.rig_of(i) if res.spec.has_rig else None
             write_plant_file(
                 tmp / name, res.spec.plant(i), res.spec.nominal, rig=rig,
                 comment=(f"ehopt montecarlo: sample {i} of seed {res.spec.seed} "
