@@ -20,8 +20,8 @@ ideal loop, then all of them (the ``rig`` preset), for the PID, ``rbfsmeso-corre
 
 Then the error quantiles (median, 95 %, max) of each controller on the ideal plant under a
 uniform 20 % spread of the seven default parameters (``ehopt.robust``, batched, ``--n`` samples),
-and on the rig preset with a 20 % spread of the valve bandwidth and noise levels on top (fewer
-samples: rig runs are one call each). Tuned gains (``ehopt tune``) were not on main when this study
+and on the rig preset with a 20 % spread of the valve bandwidth and noise levels on top
+(``--n-rig`` samples, batched with the rig kernel, each with its own noise seed). Tuned gains (``ehopt tune``) were not on main when this study
 was written; add them as another controller row when they are.
 
 Writes ``rig_effects.json``, ``rig_effects.md`` and ``rig_effects.png``.
@@ -97,7 +97,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--n", type=int, default=200, help="samples on the ideal plant")
-    ap.add_argument("--n-rig", type=int, default=8, help="samples on the rig preset")
+    ap.add_argument("--n-rig", type=int, default=64, help="samples on the rig preset")
     ap.add_argument("--short", action="store_true")
     args = ap.parse_args(argv)
     start = time.perf_counter()
