@@ -262,6 +262,42 @@ def load_library(library: Path, symbol: str, rig: bool = False):
     return fn
 
 
+def compile_source(source: str, name: str) -> tuple[Path, float]:
+    """Compile kernel C source into a cached shared library: ``(path, seconds spent now)``.
+
+    Cached by the hash of the source, the compiler and its flags (like :mod:`ehopt.jit`).
+
+    Raises
+    ------
+    CompileError
+        Without a working C compiler (the batched simulator needs one; the single-run simulator
+        falls back to CasADi's virtual machine instead), or if it fails.
+    """
+    cc = compiler()
+    if cc is None:
+        raise CompileError("the batched simulator needs a C compiler (set CC or install gcc)")
+    key = hashlib.sha256(
+        "\0".join([source, _compiler_id(cc), " ".join(KERNEL_FLAGS), ca.__version__]).encode()
+    ).hexdigest()[:20]
+    folder = cache_dir()
+    library = folder / f"{name}_{key}.so"
+    if library.exists():
+        return library, 0.0
+    start = time.perf_counter()
+    folder.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=folder) as tmp:
+        src = Path(tmp) / f"{name}.c"
+        src.write_text(source)
+        target = Path(tmp) / library.name
+        proc = subprocess.run([cc, *KERNEL_FLAGS, str(src), "-o", str(target), "-lmvec", "-lm"],
+                              capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise CompileError(f"{cc} failed on the batched kernel {name}: "
+                               f"{proc.stderr.strip()[:400]}")
+        os.replace(target, library)  # atomic: concurrent workers never load a partial file
+    return library, time.perf_counter() - start
+
+
 def build_kernel(loop, method, outputs: tuple[str, ...], *, finite_row: bool = False,
                  name: str = "batch") -> Kernel:
     """Generate, compile (or fetch from the cache) and load the kernel of a closed loop.
@@ -280,40 +316,16 @@ def build_kernel(loop, method, outputs: tuple[str, ...], *, finite_row: bool = F
     Raises
     ------
     CompileError
-        Without a working C compiler (the batched simulator needs one; the single-run simulator
-        falls back to CasADi's virtual machine instead).
+        See :func:`compile_source`.
     """
-    cc = compiler()
-    if cc is None:
-        raise CompileError("the batched simulator needs a C compiler (set CC or install gcc)")
     step, out, sig, sig_all, stages = step_functions(loop, method, outputs, finite_row)
-    source = _source(step, out, sig, sig_all, stages)
-    key = hashlib.sha256(
-        "\0".join([source, _compiler_id(cc), " ".join(KERNEL_FLAGS), ca.__version__]).encode()
-    ).hexdigest()[:20]
-    folder = cache_dir()
-    library = folder / f"{name}_{key}.so"
-    start = time.perf_counter()
-    compiled_now = False
-    if not library.exists():
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=folder) as tmp:
-            src = Path(tmp) / f"{name}.c"
-            src.write_text(source)
-            target = Path(tmp) / library.name
-            proc = subprocess.run([cc, *KERNEL_FLAGS, str(src), "-o", str(target), "-lmvec",
-                                   "-lm"], capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise CompileError(f"{cc} failed on the batched kernel: "
-                                   f"{proc.stderr.strip()[:400]}")
-            os.replace(target, library)  # atomic: concurrent workers never load a partial file
-        compiled_now = True
+    library, compile_s = compile_source(_source(step, out, sig, sig_all, stages), name)
     fn = load_library(library, "ehopt_batch")
     return Kernel(
         nx=step.size1_in(0),
         ny=out.size1_out(0),
         npar=step.size1_in(step.n_in() - 1),
         library=library,
-        compile_s=time.perf_counter() - start if compiled_now else 0.0,
+        compile_s=compile_s,
         _fn=fn,
     )

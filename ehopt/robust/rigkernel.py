@@ -13,20 +13,11 @@ controller).
 
 from __future__ import annotations
 
-import hashlib
-import os
-import subprocess
-import tempfile
-import time
-from pathlib import Path
-
 import casadi as ca
 
-from ..errors import CompileError
-from ..jit import _compiler_id, cache_dir, compiler
 from ..params import PlantParams
 from .ccode import lane_body
-from .kernel import KERNEL_FLAGS, Kernel, _stage_times, load_library, simd_declarations
+from .kernel import Kernel, _stage_times, compile_source, load_library, simd_declarations
 
 __all__ = ["build_rig_kernel"]
 
@@ -146,32 +137,8 @@ int ehopt_rig_batch(long N, long nx, long ny, long n_out, long per_output, const
 def build_rig_kernel(L, method, n_c: int, outputs: tuple[str, ...], *,
                      name: str = "rigbatch") -> Kernel:
     """Compile (or load from the cache) the batched kernel of a sampled loop ``L``."""
-    cc = compiler()
-    if cc is None:
-        raise CompileError("the batched simulator needs a C compiler (set CC or install gcc)")
     sample, out, sig, force, stages = rig_step_functions(L, method, n_c, outputs)
-    source = _source(sample, out, sig, force, stages, n_c)
-    key = hashlib.sha256(
-        "\0".join([source, _compiler_id(cc), " ".join(KERNEL_FLAGS), ca.__version__]).encode()
-    ).hexdigest()[:20]
-    folder = cache_dir()
-    library = folder / f"{name}_{key}.so"
-    start = time.perf_counter()
-    compiled_now = False
-    if not library.exists():
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=folder) as tmp:
-            src = Path(tmp) / f"{name}.c"
-            src.write_text(source)
-            target = Path(tmp) / library.name
-            proc = subprocess.run([cc, *KERNEL_FLAGS, str(src), "-o", str(target), "-lmvec",
-                                   "-lm"], capture_output=True, text=True)
-            if proc.returncode != 0:
-                raise CompileError(f"{cc} failed on the batched rig kernel: "
-                                   f"{proc.stderr.strip()[:400]}")
-            os.replace(target, library)
-        compiled_now = True
+    library, compile_s = compile_source(_source(sample, out, sig, force, stages, n_c), name)
     fn = load_library(library, "ehopt_rig_batch", rig=True)
     return Kernel(nx=sample.size1_in(0), ny=out.size1_out(0), npar=sample.size1_in(5),
-                  library=library, compile_s=time.perf_counter() - start if compiled_now else 0.0,
-                  _fn=fn, rig=True)
+                  library=library, compile_s=compile_s, _fn=fn, rig=True)
