@@ -37,8 +37,8 @@ def montecarlo_args(sub) -> None:
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on this Dask distributed scheduler (tcp://host:8786) instead")
     p.add_argument("--params", metavar="FILE|rig",
-                   help="nominal plant ([plant]) and rig effects ([rig]) or the preset 'rig'; with "
-                        "rig effects each run is one call of the rig's sampled loop (slower)")
+                   help="nominal plant ([plant]) and rig effects ([rig]) or the preset 'rig' "
+                        "(docs/rig.md); the spreads apply around it")
     p.add_argument("--gains", metavar="FILE", help="controller gains, TOML with a [gains] table")
     p.add_argument("--duration", type=float, metavar="S", help="simulated time per run [s]")
     p.add_argument("--dt", type=float, metavar="S",

@@ -143,7 +143,7 @@ def simulator_for(spec: MonteCarloSpec):
 
 
 def _run_single(sim, spec: MonteCarloSpec, indices: list[int]):
-    """The rig path: one compiled sampled-loop call per run (no batched rig kernel yet)."""
+    """Fallback for rig periods the batch cannot hold: one sampled-loop call per run."""
     from ..reproduce import eso_metrics
     from .batch import BatchResult
 
