@@ -173,3 +173,14 @@ def test_spread_table_parser_accepts_or_names_the_field(table):
         return
     for s in spreads.spreads:
         assert 0 <= s.relative < 1 and s.distribution in ("uniform", "normal")
+
+
+def test_slow_controller_rig_falls_back_to_single_runs():
+    from ehopt.rig import RigParams
+
+    rig = RigParams(sample_rate=500.0)  # period 2 ms: longer than the 1 ms output interval
+    spec = MonteCarloSpec("pid", PIDGains(), HIGH, PlantParams(), SPREAD, 3, seed=1,
+                          duration=0.2, batch=8, rig=rig)
+    res = run_montecarlo(spec, workers=1)
+    assert "one call per run" in res.info["backend"] and res.status == ["ok"] * 3
+    assert np.all(np.isfinite(res.metrics["max_abs_error_m"]))
