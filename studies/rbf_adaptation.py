@@ -13,7 +13,8 @@ the ratio of the worst case to the nominal error. Configurations:
   gamma = 0 (ablation) and with the gammas scaled by powers of ten (the sweep behind the defaults
   of ``rbfsmeso-adaptive``);
 * ``rbfsmeso-adaptive`` (rescaled gamma, sigma-modification, projection) with its defaults, with
-  gamma = 0 and with sigma = 0;
+  gamma = 0, with sigma = 0 and with other RBF layouts (:data:`LAYOUTS`: inputs, node counts,
+  widths);
 * the paper-faithful ``rbfsmeso`` (networks carry all of f2 and g) with the paper's and with
   scaled gammas, on fewer samples (it needs dt = 5e-6: 20x the steps).
 
@@ -38,6 +39,7 @@ import numpy as np
 
 from ehopt import PlantParams, Simulator, load_scenario
 from ehopt.controllers import get_controller
+from ehopt.controllers.rbf import RBFLayout
 from ehopt.plotting import plt, save_figure
 from ehopt.records import atomic_write_text
 from ehopt.robust.montecarlo import MonteCarloSpec, run_montecarlo
@@ -45,12 +47,21 @@ from ehopt.robust.spreads import SpreadSet
 
 SPREAD = SpreadSet.uniform(0.2, ("spool_gain", "leakage"))
 SCENARIO = "high-speed"
+LAYOUTS = (
+    {"nodes_position": 1, "nodes_velocity": 5, "nodes_force": 5},  # no position input
+    {"width": 0.5},  # narrower nodes
+    {"width": 2.0},  # wider nodes
+    {"nodes_position": 5, "nodes_velocity": 5, "nodes_force": 5},  # 125 nodes
+)
+"""RBF layouts compared with the default (3 x 3 x 3 grid over (x1, x2, x3), width = spacing)."""
 
 
-def mc(controller: str, changes: dict, n: int, duration: float | None, workers: int) -> dict:
+def mc(controller: str, changes: dict, n: int, duration: float | None, workers: int,
+       layout: dict | None = None) -> dict:
     gains = get_controller(controller).default_gains().replace(**changes)
+    full_layout = None if layout is None else RBFLayout(**layout).to_dict()
     spec = MonteCarloSpec(controller, gains, load_scenario(SCENARIO), PlantParams(), SPREAD, n,
-                          seed=0, duration=duration, batch=32)
+                          seed=0, duration=duration, batch=32, layout=full_layout)
     res = run_montecarlo(spec, workers=workers)
     q = res.quantiles()["max_abs_error_m"]
     nom = res.nominal["max_abs_error_m"]
@@ -58,6 +69,7 @@ def mc(controller: str, changes: dict, n: int, duration: float | None, workers: 
     return {
         "controller": controller,
         "changes": changes,
+        "layout": layout or {},
         "n": n,
         "nominal_m": nom,
         "median_m": q["median"],
@@ -121,6 +133,8 @@ def main(argv=None) -> int:
     if not args.short:
         rows.append(mc("rbfsmeso-adaptive", {"sigma_f2": 0.0, "sigma_g": 0.0}, n, duration,
                        args.workers))
+        for layout in LAYOUTS:
+            rows.append(mc("rbfsmeso-adaptive", {}, n, duration, args.workers, layout))
         for k in (1, 1e3):
             rows.append(mc("rbfsmeso", {"gamma_f2": 12.0 * k, "gamma_g": 2.5 * k}, n_paper,
                            duration, args.workers))
@@ -136,7 +150,8 @@ def main(argv=None) -> int:
     lines = ["| controller | changed gains | n | nominal [um] | median [um] | 95 % [um] | "
              "max [um] | max / nominal | failed |", "|---|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
-        ch = ", ".join(f"{k} = {v:g}" for k, v in r["changes"].items()) or "defaults"
+        ch = ", ".join(f"{k} = {v:g}" for k, v in {**r["changes"], **r["layout"]}.items())
+        ch = ch or "defaults"
         ratio = "-" if r["worst_to_nominal"] is None else f"{r['worst_to_nominal']:.3g}"
         lines.append(f"| {r['controller']} | {ch} | {r['n']} | {1e6 * r['nominal_m']:.4g} | "
                      f"{1e6 * r['median_m']:.4g} | {1e6 * r['p95_m']:.4g} | "

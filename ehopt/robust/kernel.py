@@ -28,8 +28,11 @@ from .ccode import MATH_SIMD, lane_body
 __all__ = ["Kernel", "build_kernel", "aligned_empty", "step_functions", "KERNEL_FLAGS",
            "LANE_MULTIPLE"]
 
-KERNEL_FLAGS = ("-O3", "-march=native", "-fopenmp-simd", "-fno-math-errno", "-fPIC", "-shared")
-"""No -ffast-math: it would let the compiler assume finite numbers and reorder sums."""
+KERNEL_FLAGS = ("-O3", "-march=native", "-fopenmp-simd", "-fno-math-errno",
+                "-mprefer-vector-width=512", "-fPIC", "-shared")
+"""No -ffast-math: it would let the compiler assume finite numbers and reorder sums. 512-bit
+vectors where the CPU has AVX-512 (8 samples per instruction; about 15 % less CPU time than 256-bit
+on this machine for rbfsmeso-corrected, measured by CPU time)."""
 
 LANE_MULTIPLE = 8
 """Batches are padded to a multiple of 8 samples (the widest vector, AVX-512), so every sample
