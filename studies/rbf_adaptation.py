@@ -24,7 +24,7 @@ once with :class:`ehopt.simulate.Simulator`: RMS of the networks' outputs (``f2_
 adaptation removes, ``1 - worst(adaptive) / worst(gamma = 0)``.
 
 Writes ``rbf_adaptation.json``, ``rbf_adaptation.md`` and ``rbf_adaptation.png`` (worst case
-against the gamma scale). ``--short``: 2 s runs, 8 samples, only ``rbfsmeso-adaptive`` and its
+against the gamma scale). ``--short``: 1 s runs, 8 samples, only ``rbfsmeso-adaptive`` and its
 ablation (for the tests).
 """
 
@@ -111,7 +111,7 @@ def main(argv=None) -> int:
     ap.add_argument("--short", action="store_true")
     args = ap.parse_args(argv)
     start = time.perf_counter()
-    duration = 2.0 if args.short else None
+    duration = 1.0 if args.short else None
     n = 8 if args.short else args.n
     n_paper = 8 if args.short else args.n_paper
     scales = [] if args.short else [0, 1, 1e2, 1e3, 1e4]  # times the paper's gammas

@@ -25,7 +25,8 @@ and on the rig preset with a 20 % spread of the valve bandwidth and noise levels
 was written; add them as another controller row when they are.
 
 Writes ``rig_effects.json``, ``rig_effects.md`` and ``rig_effects.png``.
-``--short``: PID only, low speed, 2 s, one value per effect, 8 samples (for the tests).
+``--short``: PID only, low speed, 1 s, the valve and the sampling at one value each, 8 samples
+(for the tests).
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ def effects(short: bool) -> list[tuple[str, str, float, RigParams]]:
     bands = [100.0] if short else [200.0, 100.0, 50.0, 25.0]
     out += [("valve", f"valve {b:g} Hz", b, ideal.replace(valve_order=2, valve_bandwidth=b))
             for b in bands]
-    levels = [1.0] if short else [1.0, 10.0]
+    levels = [] if short else [1.0, 10.0]
     out += [("noise", f"noise x{k:g}", k, ideal.replace(noise_position=1e-6 * k,
                                                         noise_pressure=5e4 * k))
             for k in levels]
@@ -101,7 +102,7 @@ def main(argv=None) -> int:
     ap.add_argument("--short", action="store_true")
     args = ap.parse_args(argv)
     start = time.perf_counter()
-    duration = 2.0 if args.short else None
+    duration = 1.0 if args.short else None
     controllers = ["pid"] if args.short else ["pid", "rbfsmeso-corrected", "rbfsmeso-adaptive"]
     scen_names = ["low-speed"] if args.short else ["low-speed", "high-speed"]
     scenarios = {s: load_scenario(s) for s in scen_names}

@@ -70,15 +70,25 @@ def test_same_seed_same_numbers_whatever_workers_and_batch():
     assert not np.array_equal(a.metrics["max_abs_error_m"], c.metrics["max_abs_error_m"])
 
 
-def test_dask_local_cluster_gives_the_same_numbers():
+def _dask_same_numbers(processes: bool):
     distributed = pytest.importorskip("distributed")
     local = run_montecarlo(_spec(), workers=1)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=processes,
                                   dashboard_address=None) as cluster:
         remote = run_montecarlo(_spec(), scheduler=cluster.scheduler_address)
     assert remote.info["workers"] == 2
     for k in local.metrics:
         np.testing.assert_array_equal(local.metrics[k], remote.metrics[k])
+
+
+def test_dask_local_cluster_gives_the_same_numbers():
+    # a real scheduler and two workers, in this process (worker processes: the slow test below)
+    _dask_same_numbers(processes=False)
+
+
+@pytest.mark.slow
+def test_dask_local_cluster_with_worker_processes():
+    _dask_same_numbers(processes=True)
 
 
 def test_cli_outputs_and_worst_case_reruns_to_the_same_figure(tmp_path, capsys, monkeypatch):

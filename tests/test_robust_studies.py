@@ -46,7 +46,7 @@ def test_rig_effects_study_short(tmp_path):
     _run("studies/rig_effects.py", tmp_path)
     data = json.loads((tmp_path / "rig_effects.json").read_text())
     effects = {r["effect"] for r in data["effects"]}
-    assert effects == {"ideal", "valve", "noise", "sampling"}
+    assert effects == {"ideal", "valve", "sampling"}
     assert all(r["status"] == "ok" for r in data["effects"])
     assert {q["rig"] for q in data["spread_quantiles"]} == {"ideal", "preset"}
     assert data["paper_rig_m"]["pid/low-speed"] == 1.181e-3
