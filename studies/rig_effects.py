@@ -21,8 +21,9 @@ ideal loop, then all of them (the ``rig`` preset), for the PID, ``rbfsmeso-corre
 Then the error quantiles (median, 95 %, max) of each controller on the ideal plant under a
 uniform 20 % spread of the seven default parameters (``ehopt.robust``, batched, ``--n`` samples),
 and on the rig preset with a 20 % spread of the valve bandwidth and noise levels on top
-(``--n-rig`` samples, batched with the rig kernel, each with its own noise seed). Tuned gains (``ehopt tune``) were not on main when this study
-was written; add them as another controller row when they are.
+(``--n-rig`` samples, batched with the rig kernel, each with its own noise seed). Tuned gains
+(``ehopt tune``) were not on main when this study was written; add them as another controller row
+when they are.
 
 Writes ``rig_effects.json``, ``rig_effects.md`` and ``rig_effects.png``.
 ``--short``: PID only, low speed, 1 s, the valve and the sampling at one value each, 8 samples
