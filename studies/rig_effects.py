@@ -21,9 +21,10 @@ ideal loop, then all of them (the ``rig`` preset), for the PID, ``rbfsmeso-corre
 Then the error quantiles (median, 95 %, max) of each controller on the ideal plant under a
 uniform 20 % spread of the seven default parameters (``ehopt.robust``, batched, ``--n`` samples),
 and on the rig preset with a 20 % spread of the valve bandwidth and noise levels on top
-(``--n-rig`` samples, batched with the rig kernel, each with its own noise seed). Tuned gains
-(``ehopt tune``) were not on main when this study was written; add them as another controller row
-when they are.
+(``--n-rig`` samples, batched with the rig kernel, each with its own noise seed). ``--tuned FILE``
+adds a row for ``rbfsmeso-corrected`` with gains from ``ehopt tune`` (its ``DIR/gains.toml``),
+e.g. ``ehopt tune --controller rbfsmeso-corrected --bound 6e-3 --method lmi --params rig
+--gains studies/rig_start_gains.toml --out DIR``.
 
 Writes ``rig_effects.json``, ``rig_effects.md`` and ``rig_effects.png``.
 ``--short``: PID only, low speed, 1 s, the valve and the sampling at one value each, 8 samples
@@ -72,23 +73,31 @@ def effects(short: bool) -> list[tuple[str, str, float, RigParams]]:
 _SIMS: dict = {}
 
 
-def run_one(controller: str, scenario, rig: RigParams, duration) -> dict:
+def _resolve(label: str, tuned: dict) -> tuple[str, object]:
+    """(registered controller name, gains) of a row label (``tuned``: the ``--tuned`` gains)."""
+    if label == "tuned":
+        return tuned["controller"], tuned["gains"]
+    return label, get_controller(label).default_gains()
+
+
+def run_one(label: str, scenario, rig: RigParams, duration, tuned: dict) -> dict:
+    controller, gains = _resolve(label, tuned)
     ctrl = get_controller(controller)
     key = (controller, rig.structure(), rig.is_ideal)
     if key not in _SIMS:
         _SIMS[key] = Simulator(ctrl, dt=ctrl.recommended_dt, rig=rig)
-    r = _SIMS[key].run(PlantParams(), ctrl.default_gains(), scenario, duration=duration, rig=rig)
+    r = _SIMS[key].run(PlantParams(), gains, scenario, duration=duration, rig=rig)
     return {"max_abs_error_m": r.metrics["max_abs_error_m"], "status": r.status,
             "message": r.message, "wall_s": r.info["wall_s"]}
 
 
-def quantiles(controller, scenario, spreads, n, duration, rig=None, nominal=None) -> dict:
-    ctrl = get_controller(controller)
-    spec = MonteCarloSpec(controller, ctrl.default_gains(), scenario, nominal or PlantParams(),
+def quantiles(label, scenario, spreads, n, duration, tuned, rig=None, nominal=None) -> dict:
+    controller, gains = _resolve(label, tuned)
+    spec = MonteCarloSpec(controller, gains, scenario, nominal or PlantParams(),
                           spreads, n, seed=0, duration=duration, batch=32, rig=rig)
     res = run_montecarlo(spec, workers=2)
     q = res.quantiles()["max_abs_error_m"]
-    return {"controller": controller, "scenario": scenario.name, "n": n,
+    return {"controller": label, "scenario": scenario.name, "n": n,
             "rig": "preset" if rig is not None else "ideal",
             "nominal_m": res.nominal["max_abs_error_m"], "median_m": q["median"],
             "p95_m": q["p95"], "max_m": q["max"], "failed": len(res.failed()),
@@ -100,11 +109,20 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--n", type=int, default=200, help="samples on the ideal plant")
     ap.add_argument("--n-rig", type=int, default=64, help="samples on the rig preset")
+    ap.add_argument("--tuned", type=Path, metavar="FILE",
+                    help="gains of rbfsmeso-corrected from `ehopt tune` (DIR/gains.toml): a row")
     ap.add_argument("--short", action="store_true")
     args = ap.parse_args(argv)
+    tuned = {}
+    if args.tuned is not None:
+        ctrl = get_controller("rbfsmeso-corrected")
+        tuned = {"controller": ctrl.name, "file": str(args.tuned),
+                 "gains": ctrl.gains_type.from_toml(args.tuned, defaults=ctrl.default_gains())}
     start = time.perf_counter()
     duration = 1.0 if args.short else None
     controllers = ["pid"] if args.short else ["pid", "rbfsmeso-corrected", "rbfsmeso-adaptive"]
+    if tuned:
+        controllers.append("tuned")
     scen_names = ["low-speed"] if args.short else ["low-speed", "high-speed"]
     scenarios = {s: load_scenario(s) for s in scen_names}
     rows = []
@@ -112,7 +130,7 @@ def main(argv=None) -> int:
         for c in controllers:
             for s, sc in scenarios.items():
                 rows.append({"effect": effect, "label": label, "x": x, "controller": c,
-                             "scenario": s, **run_one(c, sc, rig, duration)})
+                             "scenario": s, **run_one(c, sc, rig, duration, tuned)})
     n = 8 if args.short else args.n
     n_rig = 2 if args.short else args.n_rig
     spread = SpreadSet.uniform(0.2)
@@ -122,13 +140,14 @@ def main(argv=None) -> int:
     qrows = []
     for c in controllers:
         for sc in scenarios.values():
-            qrows.append(quantiles(c, sc, spread, n, duration))
-            qrows.append(quantiles(c, sc, rig_spread, n_rig, duration, rig=preset.rig,
+            qrows.append(quantiles(c, sc, spread, n, duration, tuned))
+            qrows.append(quantiles(c, sc, rig_spread, n_rig, duration, tuned, rig=preset.rig,
                                    nominal=preset.plant))
     data = {"short": args.short, "duration_s": duration or 20.0,
             "paper_rig_m": {f"{c}/{s}": v for (c, s), v in PAPER_RIG.items()},
             "effects": rows, "spread_quantiles": qrows, "wall_s": time.perf_counter() - start,
-            "tuned_gains": "not available on main when the study was written"}
+            "tuned_gains": ({"file": tuned["file"], "gains": tuned["gains"].to_dict()}
+                            if tuned else None)}
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out / "rig_effects.json", json.dumps(data, indent=2) + "\n")
 
