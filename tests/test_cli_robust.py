@@ -61,8 +61,8 @@ BAD = [
      "outside /proc"),
     (["derive", "--out", "{d}/a-file"], "--out: got '{d}/a-file'"),
     (["simulate", "--params", "{d}/plnat.toml"],
-     "got '[plnat]', expected only the tables [plant], [rig] (a misspelt table name? did you "
-     "mean [plant]?)"),
+     "got '[plnat]', expected only the tables [nominal], [plant], [rig] (a misspelt table name? "
+     "did you mean [plant]?)"),
     (["report", "--out", "{d}/out"], "--proofs: got 'proofs'"),
 ]
 
