@@ -13,12 +13,19 @@ __all__ = ["montecarlo_args", "cmd_montecarlo"]
 
 
 def montecarlo_args(sub) -> None:
+    from ..cli_help import add_subcommand
     from ..controllers import controller_names
     from ..scenarios import scenario_names
 
-    p = sub.add_parser(
+    p = add_subcommand(
+        sub,
         "montecarlo",
-        help="Monte Carlo over uncertain true plants (the controller keeps its nominal model)",
+        "Monte Carlo over uncertain true plants (the controller keeps its nominal model): "
+        "quantiles, histograms, worst cases",
+        example="ehopt montecarlo --controller rbfsmeso-adaptive --n 200 --spread 0.2 --out mc",
+        exit_codes={0: "every sample ran (failed runs are counted and listed, not an error)",
+                    1: "a run could not be computed at all (e.g. a compiler error)"},
+        details="Fields of montecarlo.json and the spread-file format: docs/robust.md.",
     )
     p.add_argument("--scenario", default="high-speed",
                    help=f"{' | '.join(scenario_names())} or a scenario .toml file")
