@@ -1,8 +1,8 @@
 """Write a Monte Carlo result: JSON summary, per-sample CSV, histograms, worst-case plant files.
 
-Everything goes into a temporary folder beside ``out`` that is renamed into place at the end, so
-an interrupted run never leaves a half-written result. :func:`check_out_dir` validates the folder
-before any computation.
+Everything goes into a temporary folder swapped into place at the end
+(:class:`ehopt.outputs.ResultFolder`), so an interrupted run never leaves a half-written result.
+:func:`check_out_dir` validates the folder before any computation.
 """
 
 from __future__ import annotations
@@ -11,13 +11,10 @@ import io
 import json
 import math
 import os
-import shutil
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
 from .batch import METRICS
 from .montecarlo import MonteCarloResult
 from .plantfile import write_plant_file
@@ -35,16 +32,11 @@ SCALE = {"max_abs_error_m": 1e3, "rms_error_m": 1e3, "max_abs_u": 1.0, "eso_max_
 
 
 def check_out_dir(out: str | os.PathLike) -> Path:
-    """The output folder, if it can be created or written (else :class:`InputError`)."""
-    path = Path(out)
-    if path.exists() and not path.is_dir():
-        raise InputError("--out", str(out), "a folder (this is an existing file)")
-    parent = path if path.exists() else path.parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
-        raise InputError("--out", str(out), f"a folder under a writable folder ({parent} is not)")
-    return path
+    """The output folder, validated before any computation (:func:`ehopt.outputs.check_output_dir`:
+    not a file, not under a file or /proc, /sys, /dev, creatable and writable)."""
+    from ..outputs import check_output_dir
+
+    return check_output_dir(out, "--out")
 
 
 def _finite(value):
@@ -169,16 +161,16 @@ def _samples_csv(res: MonteCarloResult) -> str:
 
 def write_result(res: MonteCarloResult, out: str | os.PathLike, *,
                  gains_file: str | None = None) -> tuple[dict, list[Path]]:
-    """Write everything into ``out`` (atomically per folder); returns (summary, files)."""
+    """Write everything into ``out`` as one result set (:class:`ehopt.outputs.ResultFolder`:
+    a temporary folder swapped into place, a rerun replaces exactly its previous files);
+    returns (summary, files)."""
+    from ..outputs import ResultFolder
+
     out = check_out_dir(out)
-    parent = out.parent if not out.exists() else out
-    parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))
-    try:
+    with ResultFolder(out, "montecarlo") as tmp:
         worst_files = {}
         for rank, i in enumerate(res.worst(), start=1):
-            name = f"worst-{rank}-sample-{i}.toml"
-            worst_files[i] = name
+            worst_files[i] = f"worst-{rank}-sample-{i}.toml"
         for i in res.failed():
             worst_files[i] = f"failed-sample-{i}.toml"
         for i, name in worst_files.items():
@@ -194,13 +186,4 @@ def write_result(res: MonteCarloResult, out: str | os.PathLike, *,
         (tmp / "samples.csv").write_text(_samples_csv(res))
         data["files"] = sorted(["montecarlo.json", "samples.csv", *names])
         (tmp / "montecarlo.json").write_text(json.dumps(data, indent=2, allow_nan=False) + "\n")
-        if not out.exists():
-            os.replace(tmp, out)
-        else:  # an existing folder: move each finished file in (each rename is atomic)
-            for f in tmp.iterdir():
-                os.replace(f, out / f.name)
-            shutil.rmtree(tmp, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return data, [out / n for n in data["files"]]
