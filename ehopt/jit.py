@@ -41,7 +41,8 @@ import casadi as ca
 
 from .errors import CompileError
 
-__all__ = ["Compiled", "compile_functions", "cache_dir", "compiler", "usable_cache_dir"]
+__all__ = ["Compiled", "NativeLibrary", "compile_functions", "build_library", "cache_dir",
+           "compiler", "usable_cache_dir", "target_id"]
 
 DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared")
 
@@ -161,6 +162,38 @@ def _compiler_id(argv: list[str]) -> str:
         return " ".join(argv)
 
 
+_targets: dict[tuple, str] = {}
+
+
+def target_id(argv: list[str], flags: tuple[str, ...]) -> str:
+    """What ``-march=native`` means on this CPU, for cache keys ('' without that flag).
+
+    A library built with ``-march=native`` on one CPU can die with SIGILL on another (a cache
+    shared between machines), so the key holds a hash of the target options the compiler picks
+    here (``CC -march=native -Q --help=target``), or of the CPU flags in /proc/cpuinfo when the
+    compiler cannot tell (clang has no ``-Q --help=target``).
+    """
+    if "-march=native" not in flags and "-mcpu=native" not in flags:
+        return ""
+    key = tuple(argv)
+    if key not in _targets:
+        text = ""
+        try:
+            out = subprocess.run([*argv, "-march=native", "-Q", "--help=target"],
+                                 capture_output=True, text=True, timeout=30)
+            text = out.stdout if out.returncode == 0 else ""
+        except (OSError, subprocess.SubprocessError):
+            pass
+        if not text:
+            try:
+                text = "\n".join(ln for ln in Path("/proc/cpuinfo").read_text().splitlines()
+                                 if ln.startswith(("flags", "Features", "model name")))
+            except OSError:
+                text = "unknown cpu"
+        _targets[key] = hashlib.sha256(text.encode()).hexdigest()[:16]
+    return _targets[key]
+
+
 def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -194,7 +227,7 @@ def _vm(functions, reason: str, backend: str) -> Compiled:
     return Compiled({f.name(): f for f in functions}, "vm", 0.0, None, False, reason)
 
 
-def _compile(argv, flags, source: str, library: Path) -> str | None:
+def _compile(argv, flags, source: str, library: Path, libs=("-lm",)) -> str | None:
     """Compile into a temporary file, rename, write the checksum last; None or the error."""
     folder = library.parent
     with tempfile.TemporaryDirectory(dir=folder, prefix=".build-") as tmp:
@@ -203,7 +236,7 @@ def _compile(argv, flags, source: str, library: Path) -> str | None:
         out = Path(tmp) / library.name
         try:
             proc = subprocess.run(
-                [*argv, *flags, str(src), "-o", str(out), "-lm"], capture_output=True, text=True
+                [*argv, *flags, str(src), "-o", str(out), *libs], capture_output=True, text=True
             )
         except OSError as exc:
             return f"{' '.join(argv)} could not run ({exc.strerror or exc})"
@@ -220,6 +253,107 @@ def _compile(argv, flags, source: str, library: Path) -> str | None:
 
 def _load(functions, library: Path):
     return {f.name(): ca.external(f.name(), str(library)) for f in functions}
+
+
+@dataclass(frozen=True)
+class NativeLibrary:
+    """A compiled shared library, loaded (see :func:`build_library`).
+
+    Attributes
+    ----------
+    loaded : object
+        What the ``load`` callable returned for the library.
+    library : Path
+        The shared library (in the cache folder).
+    compile_s : float
+        Seconds spent compiling now; 0 when found in the cache.
+    cached : bool
+        True when the library came from the cache.
+    note : str
+        Notes given on the way (unusable cache folder, damaged library recompiled); '' otherwise.
+    """
+
+    loaded: object
+    library: Path
+    compile_s: float
+    cached: bool
+    note: str = ""
+
+
+def build_library(
+    source: str,
+    load,
+    *,
+    name: str,
+    flags: tuple[str, ...] = DEFAULT_FLAGS,
+    libs: tuple[str, ...] = ("-lm",),
+    use_cache: bool = True,
+) -> NativeLibrary:
+    """Compile C ``source`` into a cached shared library and ``load`` it, or raise why not.
+
+    The cache's guarantees (module docstring) hold: the key hashes the source, the compiler, its
+    flags, what ``-march=native`` resolves to (:func:`target_id`) and the CasADi version; a
+    library is written to a temporary file, renamed, and its checksum written last; a library
+    whose checksum does not match, or which does not load, is recompiled once with a note; an
+    unusable cache folder falls back to a private temporary one with a note.
+
+    Parameters
+    ----------
+    source : str
+        C source.
+    load : callable
+        ``load(path)`` -> the loaded object; any exception counts as a load failure.
+    name : str
+        Stem of the file name.
+    flags, libs : tuple of str
+        Compiler flags (before the source) and libraries (after it).
+    use_cache : bool
+        Reuse a cached library with the same key; when False always recompile.
+
+    Raises
+    ------
+    CompileError
+        With a one-line reason: no compiler, a missing or failing compiler, no usable cache
+        folder, or a freshly compiled library that does not load.
+    """
+    cc = compiler()
+    if cc is None:
+        raise CompileError("no C compiler found (set CC or install gcc)")
+    try:
+        argv = shlex.split(cc)
+    except ValueError:
+        argv = []
+    if not argv or shutil.which(argv[0]) is None:
+        raise CompileError(f"compiler CC={cc!r} not found")
+    folder, cache_note = usable_cache_dir()
+    if cache_note:
+        _note(cache_note)
+    if folder is None:
+        raise CompileError("no usable cache folder")
+    start = time.perf_counter()
+    key = hashlib.sha256("\0".join([
+        source, _compiler_id(argv), " ".join(flags), " ".join(libs), target_id(argv, flags),
+        ca.__version__]).encode()).hexdigest()[:20]
+    library = folder / f"{name}_{key}.so"
+    note = cache_note
+    if use_cache:
+        problem = _verified(library)
+        if problem is None:
+            try:
+                return NativeLibrary(load(library), library, 0.0, True, note)
+            except Exception as exc:  # noqa: BLE001 - any load failure: recompile once
+                problem = f"does not load ({' '.join(str(exc).split())[:120]})"
+        if problem != "missing":
+            note = _note(f"cached library {library} is damaged ({problem}); recompiling")
+    error = _compile(argv, flags, source, library, libs)
+    if error is not None:
+        raise CompileError(error)
+    try:
+        loaded = load(library)
+    except Exception as exc:  # noqa: BLE001
+        msg = " ".join(str(exc).split())[:160]
+        raise CompileError(f"freshly compiled {library} does not load ({msg})") from None
+    return NativeLibrary(loaded, library, time.perf_counter() - start, False, note)
 
 
 def compile_functions(
@@ -255,46 +389,15 @@ def compile_functions(
         raise ValueError(f"backend must be auto, native or vm, not {backend!r}")
     if backend == "vm":
         return Compiled({f.name(): f for f in functions}, "vm", 0.0, None, False, "requested")
-    cc = compiler()
-    if cc is None:
-        return _vm(functions, "no C compiler found (set CC or install gcc)", backend)
-    try:
-        argv = shlex.split(cc)
-    except ValueError:
-        argv = []
-    if not argv or shutil.which(argv[0]) is None:
-        return _vm(functions, f"compiler CC={cc!r} not found", backend)
-    folder, cache_note = usable_cache_dir()
-    if cache_note:
-        _note(cache_note)
-    if folder is None:
-        return _vm(functions, "no usable cache folder", backend)
-
     start = time.perf_counter()
     gen = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     for f in functions:
         gen.add(f)
-    source = gen.dump()
-    key = hashlib.sha256(
-        "\0".join([source, _compiler_id(argv), " ".join(flags), ca.__version__]).encode()
-    ).hexdigest()[:20]
-    library = folder / f"{name}_{key}.so"
-    note = cache_note
-    if use_cache:
-        problem = _verified(library)
-        if problem is None:
-            try:
-                return Compiled(_load(functions, library), "native", 0.0, library, True, note)
-            except Exception as exc:  # noqa: BLE001 - any load failure: recompile once
-                problem = f"does not load ({' '.join(str(exc).split())[:120]})"
-        if problem != "missing":
-            note = _note(f"cached library {library} is damaged ({problem}); recompiling")
-    error = _compile(argv, flags, source, library)
-    if error is not None:
-        return _vm(functions, error, backend)
+    gen_s = time.perf_counter() - start
     try:
-        loaded = _load(functions, library)
-    except Exception as exc:  # noqa: BLE001
-        msg = " ".join(str(exc).split())[:160]
-        return _vm(functions, f"freshly compiled {library} does not load ({msg})", backend)
-    return Compiled(loaded, "native", time.perf_counter() - start, library, False, note)
+        lib = build_library(gen.dump(), lambda path: _load(functions, path), name=name,
+                            flags=flags, use_cache=use_cache)
+    except CompileError as exc:
+        return _vm(functions, str(exc), backend)
+    compile_s = 0.0 if lib.cached else gen_s + lib.compile_s
+    return Compiled(lib.loaded, "native", compile_s, lib.library, lib.cached, lib.note)

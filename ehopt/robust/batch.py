@@ -206,6 +206,8 @@ class BatchSimulator:
             "wall_s": time.perf_counter() - start,
             "compile_s": self.compile_s,
             "backend": "batched-c" if self.rig.is_ideal else "batched-c (rig)",
+            "backend_detail": "batched C kernel, " + (
+                "cached" if self.compile_s == 0 else f"compiled now in {self.compile_s:.3g} s"),
         }
         return BatchResult(metrics, status, message, info)
 

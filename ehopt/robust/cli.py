@@ -117,7 +117,7 @@ def cmd_montecarlo(args) -> int:
 
         print(f"{spec.controller} / {spec.scenario.name}: {spec.n} plants, "
               f"{data['counts']['failed']} failed, {data['wall_s']:.3g} s "
-              f"({data['workers']} workers)")
+              f"({data['workers']} workers; backend {data['backend']})")
         e = q["max_abs_error_m"]
         print(f"  max |e1| [mm]: median {mm(e['median'])}, 95 % {mm(e['p95'])}, "
               f"99 % {mm(e['p99'])}, max {mm(e['max'])}; nominal plant "

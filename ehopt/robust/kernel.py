@@ -10,11 +10,6 @@ the same equations with the same steps.
 from __future__ import annotations
 
 import ctypes
-import hashlib
-import os
-import subprocess
-import tempfile
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,7 +17,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import CompileError
-from ..jit import _compiler_id, cache_dir, compiler
+from ..jit import build_library
 from .ccode import MATH_SIMD, lane_body
 
 __all__ = ["Kernel", "build_kernel", "aligned_empty", "step_functions", "KERNEL_FLAGS",
@@ -265,40 +260,29 @@ def load_library(library: Path, symbol: str, rig: bool = False):
     return fn
 
 
-def compile_source(source: str, name: str) -> tuple[Path, float]:
-    """Compile kernel C source into a cached shared library: ``(path, seconds spent now)``.
+def compile_source(source: str, name: str, symbol: str = "ehopt_batch",
+                   rig: bool = False) -> tuple[Path, float, object]:
+    """Compile kernel C source into a cached shared library and load its entry point.
 
-    Cached by the hash of the source, the compiler and its flags (like :mod:`ehopt.jit`).
+    Returns ``(path, seconds spent compiling now, entry point)``. The build goes through
+    :func:`ehopt.jit.build_library`, so the cache's guarantees hold (checksum written last,
+    temporary file and rename, a damaged library recompiled once with a note, an unusable cache
+    folder replaced by a private one); the key includes what ``-march=native`` resolves to, so a
+    cache shared with another CPU never hands it a library with instructions it lacks.
 
     Raises
     ------
     CompileError
-        Without a working C compiler (the batched simulator needs one; the single-run simulator
-        falls back to CasADi's virtual machine instead), or if it fails.
+        Without a working C compiler, libmvec, or a CPU the flags fit (the caller falls back to
+        one :class:`ehopt.simulate.Simulator` run per sample, see
+        :func:`ehopt.robust.montecarlo.simulator_for`).
     """
-    cc = compiler()
-    if cc is None:
-        raise CompileError("the batched simulator needs a C compiler (set CC or install gcc)")
-    key = hashlib.sha256(
-        "\0".join([source, _compiler_id(cc), " ".join(KERNEL_FLAGS), ca.__version__]).encode()
-    ).hexdigest()[:20]
-    folder = cache_dir()
-    library = folder / f"{name}_{key}.so"
-    if library.exists():
-        return library, 0.0
-    start = time.perf_counter()
-    folder.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=folder) as tmp:
-        src = Path(tmp) / f"{name}.c"
-        src.write_text(source)
-        target = Path(tmp) / library.name
-        proc = subprocess.run([cc, *KERNEL_FLAGS, str(src), "-o", str(target), "-lmvec", "-lm"],
-                              capture_output=True, text=True)
-        if proc.returncode != 0:
-            raise CompileError(f"{cc} failed on the batched kernel {name}: "
-                               f"{proc.stderr.strip()[:400]}")
-        os.replace(target, library)  # atomic: concurrent workers never load a partial file
-    return library, time.perf_counter() - start
+    try:
+        lib = build_library(source, lambda path: load_library(path, symbol, rig), name=name,
+                            flags=KERNEL_FLAGS, libs=("-lmvec", "-lm"))
+    except CompileError as exc:
+        raise CompileError(f"batched kernel {name}: {exc}") from None
+    return lib.library, lib.compile_s, lib.loaded
 
 
 def build_kernel(loop, method, outputs: tuple[str, ...], *, finite_row: bool = False,
@@ -322,8 +306,7 @@ def build_kernel(loop, method, outputs: tuple[str, ...], *, finite_row: bool = F
         See :func:`compile_source`.
     """
     step, out, sig, sig_all, stages = step_functions(loop, method, outputs, finite_row)
-    library, compile_s = compile_source(_source(step, out, sig, sig_all, stages), name)
-    fn = load_library(library, "ehopt_batch")
+    library, compile_s, fn = compile_source(_source(step, out, sig, sig_all, stages), name)
     return Kernel(
         nx=step.size1_in(0),
         ny=out.size1_out(0),

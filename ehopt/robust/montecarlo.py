@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import CompileError, InputError
+from ..jit import _note
 from ..params import PlantParams
 from ..progress import Progress
 from ..records import Record
@@ -129,21 +130,31 @@ def simulator_for(spec: MonteCarloSpec):
     key = (spec.controller, repr(spec.layout), spec.dt, spec.batch, rig.structure(),
            rig.is_ideal)
     if key not in _SIMULATORS:
+        from ..simulate import Simulator
+
         loop = build_closed_loop(spec.controller_instance())
+        dt = loop.controller.recommended_dt if spec.dt is None else spec.dt
         try:
             _SIMULATORS[key] = BatchSimulator(loop, dt=spec.dt, batch=spec.batch, rig=rig)
         except InputError:
             if rig.is_ideal:
                 raise
-            from ..simulate import Simulator  # a controller period the batch cannot hold
-
-            dt = loop.controller.recommended_dt if spec.dt is None else spec.dt
+            # a controller period the batch cannot hold
             _SIMULATORS[key] = Simulator(loop.controller, dt=dt, rig=rig)
+        except CompileError as exc:
+            # no gcc, no libmvec, another architecture: the same equations, method and steps,
+            # one Simulator call per sample (compiled by ehopt.jit, or CasADi's VM without CC)
+            _note(f"{exc}; running each sample through the ordinary Simulator instead "
+                  f"(same numbers, slower)")
+            sim = Simulator(loop.controller, dt=dt, rig=rig)
+            sim.fallback_reason = " ".join(str(exc).split())
+            _SIMULATORS[key] = sim
     return _SIMULATORS[key]
 
 
 def _run_single(sim, spec: MonteCarloSpec, indices: list[int]):
-    """Fallback for rig periods the batch cannot hold: one sampled-loop call per run."""
+    """Fallback for rig periods the batch cannot hold, or no batched kernel: one
+    :class:`~ehopt.simulate.Simulator` call per run."""
     from ..reproduce import eso_metrics
     from .batch import BatchResult
 
@@ -151,6 +162,8 @@ def _run_single(sim, spec: MonteCarloSpec, indices: list[int]):
     metrics = {k: np.full(len(indices), np.nan) for k in METRICS}
     status, message = [], []
     sc = spec.scenario
+    fallback = getattr(sim, "fallback_reason", "")
+    why = ("no batched kernel, " if fallback else "") + ("rig, " if spec.has_rig else "")
     for pos, i in enumerate(indices):
         plant = spec.nominal if i < 0 else spec.plant(i)
         r = sim.run(plant, spec.gains, sc, nominal=spec.nominal, duration=spec.duration,
@@ -162,9 +175,12 @@ def _run_single(sim, spec: MonteCarloSpec, indices: list[int]):
         message.append(r.message)
     info = {"controller": spec.controller, "scenario": sc.name, "method": sim.method,
             "dt": sim.dt, "output_dt": sim.output_dt,
-            "duration": float(r.info["duration"]) if r.ok else spec.duration,
+            "duration": float(r.info["duration"]) if r.ok else (spec.duration or sc.duration),
             "wall_s": time.perf_counter() - start, "compile_s": sim.compile_s,
-            "backend": f"{sim.backend} (rig, one call per run)"}
+            "backend_detail": sim.backend_detail,
+            "backend": f"{sim.backend} ({why}one call per run)"}
+    if fallback:
+        info["fallback_reason"] = fallback
     return BatchResult(metrics, status, message, info)
 
 

@@ -106,6 +106,7 @@ def summary(res: MonteCarloResult, *, worst_files: dict | None = None,
         **{k: res.info[k] for k in ("method", "dt", "output_dt", "duration", "backend",
                                      "workers", "scheduler", "jobs", "batch", "wall_s",
                                      "compute_s", "runs_per_s")},
+        **{k: res.info[k] for k in ("backend_detail", "fallback_reason") if k in res.info},
     })
 
 

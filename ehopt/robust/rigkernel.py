@@ -17,7 +17,7 @@ import casadi as ca
 
 from ..params import PlantParams
 from .ccode import lane_body
-from .kernel import Kernel, _stage_times, compile_source, load_library, simd_declarations
+from .kernel import Kernel, _stage_times, compile_source, simd_declarations
 
 __all__ = ["build_rig_kernel"]
 
@@ -138,7 +138,7 @@ def build_rig_kernel(L, method, n_c: int, outputs: tuple[str, ...], *,
                      name: str = "rigbatch") -> Kernel:
     """Compile (or load from the cache) the batched kernel of a sampled loop ``L``."""
     sample, out, sig, force, stages = rig_step_functions(L, method, n_c, outputs)
-    library, compile_s = compile_source(_source(sample, out, sig, force, stages, n_c), name)
-    fn = load_library(library, "ehopt_rig_batch", rig=True)
+    library, compile_s, fn = compile_source(_source(sample, out, sig, force, stages, n_c), name,
+                                            "ehopt_rig_batch", rig=True)
     return Kernel(nx=sample.size1_in(0), ny=out.size1_out(0), npar=sample.size1_in(5),
                   library=library, compile_s=compile_s, _fn=fn, rig=True)
