@@ -94,6 +94,17 @@ def test_linear_model_matches_finite_differences():
         fd = (np.asarray(loop.rhs(xp, t, p)) - np.asarray(loop.rhs(xm, t, p))).ravel() / (2 * h)
         scale = np.abs(m["A"][:, j]).max() + 1e-300
         assert np.allclose(fd[keep], m["A"][:, j], atol=1e-5 * scale, rtol=1e-4), i
+    # the recorded e3's row (the certified bound's e3 input follows it in the LMI route)
+    k3 = loop.output_names.index("e3")
+    row = m["C_e3"].ravel()
+    for j, i in enumerate(keep[:7]):
+        h = 1e-6 * max(1.0, abs(x[i]))
+        xp, xm = x.copy(), x.copy()
+        xp[i] += h
+        xm[i] -= h
+        fd = float(np.asarray(loop.outputs(xp, t, p))[k3, 0]
+                   - np.asarray(loop.outputs(xm, t, p))[k3, 0]) / (2 * h)
+        assert fd == pytest.approx(row[j], rel=1e-4, abs=1e-6 * np.abs(row).max()), i
 
 
 def test_crossover_is_where_the_loop_gain_is_one():
@@ -112,12 +123,53 @@ def test_peak_and_h2_bounds_on_a_first_order_system():
     A, B = np.array([[-a]]), np.array([[b]])
     m = Models(A=[A], B_pk=[B], c_pk=[np.array([[1.0]])], A_h2=[A], B_h2=B,
                C_h2=[np.array([[1.0]])], dc_part=0.0, loop_peak=0.0, stable=True)
-    pk = peak_bound(_PeakSDP(1, 1, 1), m)[0]
-    assert b / a <= pk <= 1.05 * b / a
+    pk, alpha, _, _ = peak_bound(m)  # closed form: b^2/(alpha (2a - alpha)), least at alpha = a
+    assert pk == pytest.approx(b / a, rel=1e-6) and alpha == pytest.approx(a, rel=1e-2)
+    assert b / a <= peak_bound(m, sdp=_PeakSDP(1, 1, 1))[0] <= 1.05 * b / a
     # H2 of b/(s + a) is b / sqrt(2 a); the module reports it in 1/TIME_SCALE units
     from ehopt.tune.models import TIME_SCALE
 
     assert h2_bound(m)[0] == pytest.approx(TIME_SCALE * b / math.sqrt(2 * a), rel=1e-9)
+
+
+def test_closed_form_p_step_equals_the_sdp_and_satisfies_its_lmi():
+    """The P-step's closed form (Lyapunov + Cauchy-Schwarz on the multipliers) against the SDP
+    it replaces, at the same alpha, on random stable systems with several inputs and points."""
+    from ehopt.tune.lmi import _PeakSDP, peak_bound, peak_bound_sdp
+    from ehopt.tune.models import Models
+
+    rng = np.random.default_rng(3)
+    n, m, count = 4, 3, 2
+    As, Bs, cs = [], [], []
+    for _ in range(count):
+        M = rng.normal(size=(n, n))
+        As.append(M - (np.linalg.eigvals(M).real.max() + 1.0) * np.eye(n))
+        Bs.append(rng.normal(size=(n, m)))
+        cs.append(rng.normal(size=(1, n)))
+    mods = Models(A=As, B_pk=Bs, c_pk=cs, A_h2=As, B_h2=Bs[0], C_h2=cs, dc_part=0.0,
+                  loop_peak=0.0, stable=True)
+    pk, alpha, Qs, Ms = peak_bound(mods)
+    for A, B, c, Q, mu in zip(As, Bs, cs, Qs, Ms):
+        lmi = np.block([[A @ Q + Q @ A.T + alpha * Q, B], [B.T, -np.diag(mu)]])
+        assert np.linalg.eigvalsh(0.5 * (lmi + lmi.T)).max() <= 1e-9 * np.abs(lmi).max()
+        assert mu.sum() <= alpha * (1 + 1e-12) and np.all(mu > 0)
+        assert (c @ Q @ c.T).item() <= pk**2 * (1 + 1e-9)
+    sdp = peak_bound_sdp(_PeakSDP(n, m, count), mods, alpha)[0]
+    assert sdp == pytest.approx(pk, rel=1e-3)
+    # the closed form's alpha search is at least as good as the SDP's own line search
+    assert pk <= peak_bound_sdp(_PeakSDP(n, m, count), mods)[0] * (1 + 1e-3)
+
+
+def test_predicted_bound_unrounded_is_smooth_and_below_the_rounded():
+    G = CorrectedGains()
+    P = PlantParams()
+    D, E = 1.234567, 2345.678
+    r = predicted_bound(G, D, E, P.mass)
+    u = predicted_bound(G, D, E, P.mass, rounded=False)
+    assert u <= r <= 1.1 * u  # E is rounded up to two significant digits
+    h = 1e-6  # the staircase of the rounded bound has a zero difference quotient here
+    g2 = G.replace(mu=G.mu * (1 + h))
+    assert predicted_bound(g2, D, E, P.mass, rounded=False) < u
 
 
 # -- command line ------------------------------------------------------------------------------

@@ -32,8 +32,11 @@ from ..verify.bounds import e1_bound
 from ..verify.check import verify_claim
 from ..verify.claims import claim_from_dict
 
-__all__ = ["ESO_POSITION_NOISE_L1", "d1_bound", "s1_radius", "predicted_bound", "step1_claim",
-           "CertifiedBound", "certify"]
+__all__ = ["ESO_POSITION_NOISE_L1", "E3_FACTOR", "d1_bound", "s1_radius", "predicted_bound",
+           "step1_claim", "CertifiedBound", "certify"]
+
+E3_FACTOR = 1.5
+"""The claim's e3 input is this multiple of the fine simulation's max |e3| (an assumption)."""
 
 
 def _position_noise_l1() -> float:
@@ -82,15 +85,25 @@ def _up(x: float, digits: int = 3) -> float:
     return math.ceil(x / 10**e) * 10**e
 
 
-def _level(G: Record, D: float, E: float, mass: float) -> float:
+def _level(G: Record, D: float, E: float, mass: float, rounded: bool = True) -> float:
     r = s1_radius(G.mu, G.eta1, G.K1, D + E / mass)
-    return _up(0.5 * (1.1 * r) ** 2)
+    level = 0.5 * (1.1 * r) ** 2
+    return _up(level) if rounded else level
 
 
-def predicted_bound(G: Record, D: float, E: float, mass: float, noise=None) -> float:
-    """The e1 bound the claim will give if it is certified [m] (what the solvers constrain)."""
+def predicted_bound(G: Record, D: float, E: float, mass: float, noise=None,
+                    rounded: bool = True) -> float:
+    """The e1 bound the claim will give if it is certified [m] (what the solvers constrain).
+
+    ``rounded=False`` skips the claim's upward rounding of D and the level (three significant
+    digits, at most 1 %) and of E (two, at most 10 %): a smooth function of the gains for
+    finite differences, which the rounded staircase is not (a relative step of 1e-5 in mu or
+    omega_e moves the rounded bound by 0 or by a whole rounding step).
+    """
     extra = noise.peak_factor * noise.sigma_y if noise is not None else 0.0
-    return math.sqrt(2 * _level(G, _up(D), _up(E, 2), mass)) / (G.c_e1 + G.k1) + extra
+    if rounded:
+        D, E = _up(D), _up(E, 2)
+    return math.sqrt(2 * _level(G, D, E, mass, rounded)) / (G.c_e1 + G.k1) + extra
 
 
 def step1_claim(controller: str, G: Record, plant: PlantParams, D: float, E: float,
@@ -141,7 +154,7 @@ def certify(problem, gains: Record, evals, noise=None) -> list[CertifiedBound]:
     for scen, ev in zip(problem.scenarios, evals):
         start = time.perf_counter()
         D = d1_bound(gains.omega_e, scen, problem.plant, noise)
-        E = 1.5 * ev.max_abs_e3
+        E = E3_FACTOR * ev.max_abs_e3
         data = step1_claim(problem.controller, gains, problem.plant, D, E,
                            name=f"tune-step1-{scen.name}")
         res = verify_claim(claim_from_dict(data, name=data["claim"]["name"]), "sound")

@@ -56,14 +56,20 @@ class LinearModel:
     n_plant: int
     n_control: int
     matrices: ca.Function
+    e3_row: ca.Function | None = None
+    """``e3_row(xp, xc, t, p)``: d e3/dx of the recorded force error (kept states, the ZOH lag
+    included as 0), for the e3 input of the certified bound; None if the law records no e3."""
 
     def at(self, op: OperatingPoint, p: np.ndarray) -> dict:
-        """Numeric matrices at an operating point (dict of ndarrays)."""
+        """Numeric matrices at an operating point (dict of ndarrays); ``C_e3`` when available."""
         xp = op.x[: self.n_plant]
         xc = op.x[self.n_plant: self.n_plant + self.n_control]
         out = self.matrices(xp, xc, op.signals, p)
         keys = ("A", "B_f", "B_n", "C_u", "D_n", "A_ol", "B_u", "C_ol")
-        return {k: np.asarray(v, dtype=float) for k, v in zip(keys, out)}
+        m = {k: np.asarray(v, dtype=float) for k, v in zip(keys, out)}
+        if self.e3_row is not None:
+            m["C_e3"] = np.asarray(self.e3_row(xp, xc, op.t, p), dtype=float)
+        return m
 
 
 def build_linear_model(controller, rig: RigParams | None = None) -> LinearModel:
@@ -115,7 +121,23 @@ def build_linear_model(controller, rig: RigParams | None = None) -> LinearModel:
     if mats.has_free():
         raise ValueError(f"linear model has free symbols {mats.free_sx()}")
     keep = tuple(range(n_p)) + tuple(n_p + i for i in keep_c)
-    return LinearModel(loop=L, keep=keep, n_plant=n_p, n_control=n_k, matrices=mats)
+    return LinearModel(loop=L, keep=keep, n_plant=n_p, n_control=n_k, matrices=mats,
+                       e3_row=_e3_row(L, xp, xc, x, p))
+
+
+def _e3_row(L, xp, xc, x, p) -> ca.Function | None:
+    """d e3/dx of the loop's recorded ``e3`` (computed on the true state, so no noise term)."""
+    if "e3" not in L.output_names:
+        return None
+    out = L.functions["outputs"]
+    n_held = out.size1_in(0) - xp.numel() - xc.numel()
+    t = ca.SX.sym("t")
+    held = ca.SX.sym("held", n_held)
+    e3 = out(ca.vertcat(xp, xc, held), t, p)[L.output_names.index("e3")]
+    if ca.depends_on(e3, held):  # the held command is not a state of the linear model
+        return None
+    row = ca.jacobian(e3, x)  # x: kept plant and controller states, then the ZOH lag (if any)
+    return ca.Function("e3_row", [xp, xc, t, p], [row], ["xp", "xc", "t", "p"], ["C_e3"])
 
 
 def loop_gain(m: dict, omegas: np.ndarray) -> np.ndarray:

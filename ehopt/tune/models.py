@@ -75,7 +75,9 @@ def _drop_common_mode(m: dict) -> dict:
     out["A"] = (Si @ m["A"] @ S)[np.ix_(keep, keep)]
     for key in ("B_f", "B_n"):
         out[key] = (Si @ m[key])[keep]
-    out["C_u"] = (m["C_u"] @ S)[:, keep]
+    for key in ("C_u", "C_e3"):
+        if key in m:
+            out[key] = (m[key] @ S)[:, keep]
     return out
 
 
@@ -92,6 +94,14 @@ class Models:
     dc_part: float
     loop_peak: float
     stable: bool
+    c_e3: list | None = None
+    """Per point, the e3 row in the peak system's coordinates (None: the law records no e3)."""
+    e3_dc: list | None = None
+    """Per point, ``|C_e3 A^-1 B_f| F_max`` [N]: e3's share of the load itself."""
+    c_e3_h2: list | None = None
+    """Per point, the e3 row on the H2 system's state."""
+    scenario: list | None = None
+    """Per point, the index of its scenario."""
 
 
 class ModelSet:
@@ -125,6 +135,7 @@ class ModelSet:
         wn = noise.bandwidth / s
         g = math.sqrt(4 * ZETA * wn**3)  # unit-variance filter output
         A_l, Bpk_l, Ah_l, Ch_l, c_l = [], [], [], [], []
+        e3_l, e3dc_l, e3h_l = [], [], []
         dc, peak, stable = 0.0, 0.0, True
         for k, m in raws:
             A = (m["A"] * T[None, :]) / T[:, None]  # x = T xi
@@ -158,6 +169,11 @@ class ModelSet:
             A_l.append(Lgi @ As @ Lg)
             Bpk_l.append(Lgi @ Bpk)
             c_l.append(T[0] * Lg[0][None, :])  # e1 [m] = T_0 xi_0
+            if "C_e3" in m:  # e3 [N] = C_e3 x = (C_e3 T) xi
+                Ce3 = m["C_e3"] * T[None, :]
+                e3_l.append(Ce3 @ Lg)
+                e3h_l.append(np.hstack([Ce3, np.zeros((1, 2 * nn))]))  # on [x, eta, eta']
+                e3dc_l.append(abs((Ce3 @ Ainv_Bf).item()) * self.f_max[k])
             Ah_l.append(Ah)
             Ch_l.append(Ch)
 
@@ -167,7 +183,10 @@ class ModelSet:
         Bh = np.zeros((n + 2 * nn, nn))
         Bh[n + nn:, :] = g * np.eye(nn)
         return Models(A=A_l, B_pk=Bpk_l, c_pk=c_l, A_h2=Ah_l, B_h2=Bh, C_h2=Ch_l, dc_part=dc,
-                      loop_peak=peak, stable=stable)
+                      loop_peak=peak, stable=stable,
+                      c_e3=e3_l if len(e3_l) == len(A_l) else None, e3_dc=e3dc_l,
+                      c_e3_h2=e3h_l,
+                      scenario=[k for k, _ in raws])
 
 
 

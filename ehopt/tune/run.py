@@ -16,12 +16,17 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..errors import EhoptError
-from .certify import certify, d1_bound, predicted_bound, worst
+from .certify import E3_FACTOR, certify, d1_bound, predicted_bound, worst
 from .formulation import Evaluator, ScenarioEval, TuningProblem, loop_bandwidth, violations
 from .linear import build_linear_model, crossover
 from .models import ModelSet, operating_points
 
-__all__ = ["TuningOutcome", "Infeasible", "tune", "crossover_at_command"]
+__all__ = ["TuningOutcome", "Infeasible", "tune", "crossover_at_command", "CERT_MARGIN"]
+
+CERT_MARGIN = 0.95
+"""The LMI route asks its predicted certified bound for this fraction of ``--bound``: the e3
+input it predicts (``ehopt.tune.lmi.e3_proxy``) missed the re-simulated one by 4-6 % on the
+rig preset, and a miss costs a whole further solve."""
 
 
 class Infeasible(EhoptError):
@@ -117,13 +122,13 @@ def crossover_at_command(problem: TuningProblem, lm, gains, evals) -> float:
 
 
 def _cert_predictor(problem: TuningProblem, evals: list[ScenarioEval]):
-    E3 = [1.5 * ev.max_abs_e3 for ev in evals]
+    E3 = [E3_FACTOR * ev.max_abs_e3 for ev in evals]
     noise = problem.noise if problem.noisy_plant else None
 
-    def predict(g):
-        return max(predicted_bound(g, d1_bound(g.omega_e, s, problem.plant, noise), e3,
-                                   problem.plant.mass, noise)
-                   for s, e3 in zip(problem.scenarios, E3))
+    def predict(g, rounded: bool = True, e3=None):
+        return max(predicted_bound(g, d1_bound(g.omega_e, s, problem.plant, noise), e,
+                                   problem.plant.mass, noise, rounded)
+                   for s, e in zip(problem.scenarios, E3 if e3 is None else e3))
     return predict
 
 
@@ -140,6 +145,7 @@ def tune(problem: TuningProblem, method: str = "lmi", *, outer: int = 3, progres
     bw_before = loop_bandwidth(problem.start)
     xo_before = crossover_at_command(problem, lm, problem.start, before)
     target = problem.bound
+    cert_target = CERT_MARGIN * problem.bound
     current, cur_evals = problem, before
     history, outers, solver_stats = [], [], {"method": method}
     best = None
@@ -156,6 +162,8 @@ def tune(problem: TuningProblem, method: str = "lmi", *, outer: int = 3, progres
             ms = ModelSet(current, cur_evals, lm)
             res = solve_lmi(current, ms, _cert_predictor(current, cur_evals), target=target,
                             calibrate=max(e.max_abs_error_m for e in cur_evals),
+                            e3_start=[E3_FACTOR * e.max_abs_e3 for e in cur_evals],
+                            cert_target=cert_target, rho0=0.5 if k == 0 else 0.1,
                             progress=progress, **opts)
         gains = current.gains(current.clip(res.values))
         after = ev(gains)
@@ -172,13 +180,22 @@ def tune(problem: TuningProblem, method: str = "lmi", *, outer: int = 3, progres
         best = (gains, after, cert_after, bw, viol)
         if not viol:
             break
-        # tighten by the ratio missed (simulated error, or certified bound) and go again; the
-        # NLP first re-picks its windows at the new gains' worst errors (a miss outside its
-        # windows is not a reason to ask for less error inside them)
-        ratio = max(sim_max / problem.bound, (worst(cert_after) or 2 * problem.bound)
-                    / problem.bound)
-        if method != "nlp" or _inside_windows(res, after):
-            target = target / max(ratio, 1.05)
+        cb = worst(cert_after)
+        cert_ratio = (cb or 2 * problem.bound) / problem.bound
+        if method == "nlp":
+            # tighten by the ratio missed (simulated error, or certified bound) and go again;
+            # first re-pick the windows at the new gains' worst errors (a miss outside them is
+            # no reason to ask for less error inside them)
+            if _inside_windows(res, after):
+                target = target / max(sim_max / problem.bound, cert_ratio, 1.05)
+        else:
+            # the LMI route's e3 input was re-measured at these gains: a certificate miss is
+            # the e3 proxy's drift, answered by a margin on the certified bound; only a
+            # simulated-error miss tightens the model's e1 target
+            if cert_ratio > 1:
+                cert_target = cert_target / cert_ratio
+            if sim_max > problem.bound or cert_ratio <= 1:
+                target = target / max(sim_max / problem.bound, 1.05)
         current = replace(current, start=gains)
         cur_evals = after
     gains, after, cert_after, bw, viol = best
