@@ -116,7 +116,7 @@ def test_crossover_is_where_the_loop_gain_is_one():
 
 # -- LMI bounds on a system with a known answer ------------------------------------------------
 def test_peak_and_h2_bounds_on_a_first_order_system():
-    from ehopt.tune.lmi import _PeakSDP, h2_bound, peak_bound
+    from ehopt.tune.bounds import _PeakSDP, h2_bound, peak_bound
     from ehopt.tune.models import Models
 
     a, b = 2.0, 3.0  # x' = -a x + b w, |w| <= 1: sup |x| = b/a exactly
@@ -135,7 +135,7 @@ def test_peak_and_h2_bounds_on_a_first_order_system():
 def test_closed_form_p_step_equals_the_sdp_and_satisfies_its_lmi():
     """The P-step's closed form (Lyapunov + Cauchy-Schwarz on the multipliers) against the SDP
     it replaces, at the same alpha, on random stable systems with several inputs and points."""
-    from ehopt.tune.lmi import _PeakSDP, peak_bound, peak_bound_sdp
+    from ehopt.tune.bounds import _PeakSDP, peak_bound, peak_bound_sdp
     from ehopt.tune.models import Models
 
     rng = np.random.default_rng(3)

@@ -1,25 +1,16 @@
 """Convex route: LMIs on the linearised error dynamics, gains by alternating P-steps and gain-steps.
 
-**P-step** (analysis, exact for the frozen-time models at fixed gains):
-
-* invariant ellipsoid / peak-to-peak bound: with ``|w_j| <= 1`` and ``x' = A_i x + B_i w`` at every
-  operating point i, the ellipsoid ``x' Q^-1 x <= 1`` is invariant if, for some alpha > 0 and
-  multipliers ``mu_ij >= 0`` with ``sum_j mu_ij <= alpha``,
-  ``[[A_i Q + Q A_i' + alpha Q, B_i], [B_i', -diag(mu_i)]] <= 0`` (S-procedure on
-  ``V' + alpha (V - 1) + sum_j mu_j (1 - w_j^2) <= 0``); then ``|e1| <= sqrt(c Q c')`` for all
-  times from x(0) = 0. For fixed alpha the least bound over Q and mu has a closed form (one
-  Lyapunov equation per point, :func:`peak_bound`), so the P-step is a scalar search over alpha;
-  the SDP form (cvxpy + Clarabel, :func:`peak_bound_sdp`) is kept as the reference it is tested
-  against.
-* H2 bound: ``A_i X + X A_i' + B B' <= 0`` for every i gives ``X`` above each controllability
-  Gramian, so ``trace(C_i X C_i')`` bounds the squared RMS of du/dt from the filtered noise.
+**P-step** (analysis at fixed gains, :mod:`ehopt.tune.bounds`): the invariant-ellipsoid peak
+bound on e1 (closed form: one scalar search over alpha, no SDP), the H2 bound from the sensor
+noise to du/dt (Lyapunov), and the e3 proxy of the certified bound's input.
 
 **Gain-step** (the bilinear part; an SDP, cvxpy + Clarabel): with Q, X from the P-step, the
 products ``A(z + dz)(Q + dQ)`` are linearised in ``(dz, dQ)`` (the ``dz dQ`` term dropped), as
 are the certified-bound and loop-gain constraints (finite differences in the log-gains z),
-inside a trust region; the step is
-accepted only if a new P-step at ``z + dz`` confirms that the merit (objective plus weighted
-constraint violation) decreased, otherwise the trust region halves.
+inside a trust region; the step is accepted only if a new P-step at ``z + dz`` confirms that the
+merit (objective plus weighted constraint violation) decreased, otherwise the trust region
+halves. One parametrised (DPP) problem, canonicalised once per solve and re-solved with new
+parameter values; the data of a rejected step's point is kept for the retry.
 """
 
 from __future__ import annotations
@@ -31,267 +22,23 @@ from dataclasses import dataclass, field
 
 import cvxpy as cp
 import numpy as np
-from scipy.linalg import solve_continuous_lyapunov
 
-from .models import TIME_SCALE, Models
+from .bounds import e3_proxy, h2_bound, peak_bound
+from .models import Models
 
-__all__ = ["LMIResult", "peak_bound", "peak_bound_sdp", "output_peak", "e3_proxy", "h2_bound",
-           "solve_lmi"]
+__all__ = ["LMIResult", "solve_lmi"]
 
 _EPS = 1e-7
-_SOLVER = {"solver": "CLARABEL"}
+_SOLVERS = ({"solver": "CLARABEL", "equilibrate_enable": False}, {"solver": "CLARABEL"})
+"""Clarabel without its equilibration first: the gain-step's data are scaled already (unit
+ellipsoids, e1 in units of the target, log-gains), and on the rig preset it then converges in
+12-14 interior-point iterations instead of 20-23, to the same step (1e-5 in the log-gains); the
+default settings are the fallback if that fails."""
 PENALTY = 100.0
 
 
 def _sym(n):
     return cp.Variable((n, n), symmetric=True)
-
-
-class _PeakSDP:
-    """min max_i c_i Q_i c_i' subject to each point's invariance LMI (parameters: A_i, B_i,
-    c_i' c_i, alpha; DPP). One ellipsoid per frozen-time model: their common Lyapunov function
-    would be a robust claim that the frozen-time approximation does not support anyway."""
-
-    def __init__(self, n: int, m: int, count: int):
-        self.A = [cp.Parameter((n, n)) for _ in range(count)]
-        self.B = [cp.Parameter((n, m)) for _ in range(count)]
-        self.CC = [cp.Parameter((n, n)) for _ in range(count)]
-        self.alpha = cp.Parameter(nonneg=True)
-        self.Q = [_sym(n) for _ in range(count)]
-        self.M = [cp.Variable(m, nonneg=True) for _ in range(count)]
-        self.t = cp.Variable()
-        cons = []
-        for A, B, CC, Q, M in zip(self.A, self.B, self.CC, self.Q, self.M):
-            lmi = cp.bmat([[A @ Q + Q @ A.T + self.alpha * Q, B], [B.T, -cp.diag(M)]])
-            cons += [Q >> _EPS * np.eye(n), 0.5 * (lmi + lmi.T) << 0,
-                     cp.sum(M) <= self.alpha, cp.sum(cp.multiply(CC, Q)) <= self.t]
-        self.prob = cp.Problem(cp.Minimize(self.t), cons)
-
-    def solve(self, models: Models, alpha: float):
-        for P, v in zip(self.A, models.A):
-            P.value = v
-        for P, v in zip(self.B, models.B_pk):
-            P.value = v
-        for P, c in zip(self.CC, models.c_pk):
-            P.value = c.T @ c
-        self.alpha.value = alpha
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                self.prob.solve(**_SOLVER)
-        except cp.error.SolverError:
-            return math.inf, None
-        if self.prob.status not in ("optimal", "optimal_inaccurate"):
-            return math.inf, None
-        return float(self.t.value), ([Q.value.copy() for Q in self.Q],
-                                     [M.value.copy() for M in self.M])
-
-
-def peak_bound_sdp(sdp: _PeakSDP, models: Models, alpha_hint: float | None = None):
-    """The P-step as an SDP over Q and mu for alpha on a line search (the reference that
-    :func:`peak_bound`'s closed form is tested against; 13 SDP solves without a hint).
-
-    Returns ``(bound, alpha, Qs, Ms)``; bound is inf when no alpha gives feasible LMIs.
-    """
-    decay = min(-np.linalg.eigvals(A).real.max() for A in models.A)
-    if decay <= 0:
-        return math.inf, None, None, None
-    if alpha_hint is None:
-        grid = 2 * decay * np.geomspace(1e-3, 0.9, 7)
-    else:
-        grid = [min(alpha_hint, 1.9 * decay)]  # the previous P-step's alpha (still valid)
-    best = (math.inf, None, None)
-    tried = {}
-    for a in grid:
-        v, sol = sdp.solve(models, float(a))
-        tried[float(a)] = v
-        if v < best[0]:
-            best = (v, float(a), sol)
-    if alpha_hint is None and best[1] is not None:  # golden section in log(alpha) around the best
-        k = int(np.argmin([tried[float(a)] for a in grid]))
-        lo, hi = math.log(grid[max(k - 1, 0)]), math.log(grid[min(k + 1, len(grid) - 1)])
-        g = (math.sqrt(5) - 1) / 2
-        for _ in range(3):
-            c, d = hi - g * (hi - lo), lo + g * (hi - lo)
-            vc, sc = sdp.solve(models, math.exp(c))
-            vd, sd = sdp.solve(models, math.exp(d))
-            for v, a, sol in ((vc, math.exp(c), sc), (vd, math.exp(d), sd)):
-                if v < best[0]:
-                    best = (v, a, sol)
-            lo, hi = (lo, d) if vc < vd else (c, hi)
-    v, a, sol = best
-    if sol is None:
-        return math.inf, None, None, None
-    return math.sqrt(max(v, 0.0)) + models.dc_part, a, sol[0], sol[1]
-
-
-def _channel_weights(A: np.ndarray, B: np.ndarray, c: np.ndarray, alpha: float) -> np.ndarray:
-    """``q_j = c Q_j c'`` with ``Q_j`` the solution of ``(A + alpha/2) Q + Q (A + alpha/2)' +
-    b_j b_j' = 0``, for every column ``b_j`` at once: ``q_j = b_j' P b_j`` with ``P`` the dual
-    (observability) solution ``(A + alpha/2)' P + P (A + alpha/2) + c' c = 0``."""
-    Ab = A + 0.5 * alpha * np.eye(A.shape[0])
-    P = solve_continuous_lyapunov(Ab.T, -c.T @ c)
-    return np.maximum(np.einsum("ij,ik,kj->j", B, 0.5 * (P + P.T), B), 0.0)
-
-
-def _peak_sq(models: Models, alpha: float) -> float:
-    """``max_i (sum_j sqrt(q_ij))^2 / alpha``: the least ``c Q c'`` of the invariance LMI at this
-    alpha (see :func:`peak_bound`)."""
-    return max(float(np.sum(np.sqrt(_channel_weights(A, B, c, alpha)))) ** 2 / alpha
-               for A, B, c in zip(models.A, models.B_pk, models.c_pk))
-
-
-def peak_bound(models: Models, alpha_hint: float | None = None, sdp: _PeakSDP | None = None):
-    """Smallest peak |e1| bound [m] of the frozen-time models: the P-step, solved in closed form.
-
-    For fixed alpha and multipliers mu > 0 the invariance LMI is, by a Schur complement,
-    ``A Q + Q A' + alpha Q + B diag(mu)^-1 B' <= 0``. With ``A + alpha/2`` Hurwitz its least
-    solution (in the PSD order, hence the least ``c Q c'``) is the Lyapunov solution
-    ``Q = sum_j Q_j / mu_j``, so ``c Q c' = sum_j q_j / mu_j``; minimised over
-    ``sum_j mu_j <= alpha`` (Cauchy-Schwarz) at ``mu_j = alpha sqrt(q_j) / S``,
-    ``S = sum_j sqrt(q_j)``, it is ``S^2 / alpha``. That leaves a scalar search over alpha in
-    ``(0, 2 decay)``: a log grid, then golden section on the bracket of its best point. The same
-    numbers the SDP gives, without an SDP solver (tested against :func:`peak_bound_sdp`).
-
-    Returns ``(bound, alpha, Qs, Ms)`` (one ellipsoid matrix Q_i and multiplier vector per
-    point); bound is inf when some model is unstable. ``alpha_hint`` only narrows the bracket
-    searched; ``sdp`` selects the SDP reference instead.
-    """
-    if sdp is not None:
-        return peak_bound_sdp(sdp, models, alpha_hint)
-    decay = min(-np.linalg.eigvals(A).real.max() for A in models.A)
-    if not decay > 0:
-        return math.inf, None, None, None
-    top = 2 * decay * (1 - 1e-6)
-    if alpha_hint is None:
-        grid = np.geomspace(2e-4 * decay, top, 17)
-    else:
-        a0 = min(alpha_hint, 0.99 * top)
-        grid = np.geomspace(a0 / 4, min(4 * a0, top), 7)
-    vals = [_peak_sq(models, float(a)) for a in grid]
-    k = int(np.argmin(vals))
-    lo, hi = math.log(grid[max(k - 1, 0)]), math.log(grid[min(k + 1, len(grid) - 1)])
-    best_a, best_v = float(grid[k]), vals[k]
-    g = (math.sqrt(5) - 1) / 2
-    c, d = hi - g * (hi - lo), lo + g * (hi - lo)
-    vc, vd = _peak_sq(models, math.exp(c)), _peak_sq(models, math.exp(d))
-    for _ in range(24):  # bracket shrinks to 0.618^24 ~ 1e-5 of its log width
-        if vc < vd:
-            hi, d, vd = d, c, vc
-            c = hi - g * (hi - lo)
-            vc = _peak_sq(models, math.exp(c))
-        else:
-            lo, c, vc = c, d, vd
-            d = lo + g * (hi - lo)
-            vd = _peak_sq(models, math.exp(d))
-    for a, v in ((math.exp(c), vc), (math.exp(d), vd)):
-        if v < best_v:
-            best_a, best_v = a, v
-    if not math.isfinite(best_v):
-        return math.inf, None, None, None
-    Qs, Ms = [], []
-    n = models.A[0].shape[0]
-    for A, B, cc in zip(models.A, models.B_pk, models.c_pk):
-        q = _channel_weights(A, B, cc, best_a)
-        S = float(np.sum(np.sqrt(q)))
-        # mu_j = alpha sqrt(q_j)/S; a channel e1 does not see (q_j = 0) gets a small share so
-        # that Q stays finite (it then costs a little in c Q c', accounted below)
-        w = np.sqrt(q) / S if S > 0 else np.full(len(q), 1.0 / len(q))
-        w = np.maximum(w, 1e-6)
-        M = best_a * w / w.sum()
-        Ab = A + 0.5 * best_a * np.eye(n)
-        Q = solve_continuous_lyapunov(Ab, -(B / M[None, :]) @ B.T)
-        Qs.append(0.5 * (Q + Q.T))
-        Ms.append(M)
-    worst_sq = max(float((cc @ Q @ cc.T).item()) for cc, Q in zip(models.c_pk, Qs))
-    return math.sqrt(max(worst_sq, 0.0)) + models.dc_part, best_a, Qs, Ms
-
-
-def output_peak(A, B, c, alpha: float | None = None) -> tuple[float, float]:
-    """Peak bound of the output ``c x`` of one frozen model (closed form of :func:`peak_bound`,
-    its own alpha): ``(bound, alpha)``, bound inf if A is unstable. With ``alpha`` given it is
-    evaluated there (a valid, possibly looser bound; for finite differences, where the
-    envelope theorem makes the fixed alpha exact to first order)."""
-    decay = -np.linalg.eigvals(A).real.max()
-    if not decay > 0:
-        return math.inf, math.nan
-
-    def f(a):
-        return float(np.sum(np.sqrt(_channel_weights(A, B, c, a)))) ** 2 / a
-
-    if alpha is not None and alpha < 2 * decay:
-        return math.sqrt(f(alpha)), alpha
-    lo, hi = math.log(2e-4 * decay), math.log(2 * decay * (1 - 1e-6))
-    g = (math.sqrt(5) - 1) / 2
-    a, b = hi - g * (hi - lo), lo + g * (hi - lo)
-    fa, fb = f(math.exp(a)), f(math.exp(b))
-    for _ in range(30):  # quasi-convex in log(alpha) for one model
-        if fa < fb:
-            hi, b, fb = b, a, fa
-            a = hi - g * (hi - lo)
-            fa = f(math.exp(a))
-        else:
-            lo, a, fa = a, b, fb
-            b = lo + g * (hi - lo)
-            fb = f(math.exp(b))
-    best = min((fa, a), (fb, b))
-    return math.sqrt(best[0]), math.exp(best[1])
-
-
-E3_PEAK_FACTOR = 4.5
-"""Peak of Gaussian noise over a 20 s record at 2 kHz, in RMS units (``sqrt(2 ln 4e4)``)."""
-
-
-def e3_proxy(models: Models, count: int, noisy: bool, alphas=None) -> tuple[np.ndarray, list]:
-    """Per scenario, a model proxy of max |e3| [N]: the largest over its frozen models of the
-    load-rate channel's peak bound (plus e3's share of the load, ``e3_dc``) and, on a noisy
-    plant, ``E3_PEAK_FACTOR`` times e3's RMS from the noise model (Lyapunov). NaN per scenario
-    without an e3 row; also each point's alpha (pass them back for finite differences).
-
-    The proxy is not a bound on the simulated e3 (the load is not worst case, nor is the
-    noise bounded): :func:`solve_lmi` scales it to the simulation at the start gains, so that
-    the certified bound's e3 input follows the gains inside a solve instead of lagging one
-    solve behind. The two parts move differently with the gains (the load part with the s2
-    loop's speed, the noise part with the ESO's), which one scale factor on either alone did
-    not follow (ratio to the simulation drifting 3x between start and result, against 1.3x).
-    """
-    out = np.full(count, np.nan)
-    if models.c_e3 is None:
-        return out, []
-    used = []
-    for i, (A, B, c) in enumerate(zip(models.A, models.B_pk, models.c_e3)):
-        v, a = output_peak(A, B[:, :1], c, None if alphas is None else alphas[i])
-        used.append(a)
-        v += models.e3_dc[i]
-        if noisy:
-            Ah = models.A_h2[i]
-            if np.linalg.eigvals(Ah).real.max() >= 0:
-                v = math.inf
-            else:
-                X = solve_continuous_lyapunov(Ah, -models.B_h2 @ models.B_h2.T)
-                ch = models.c_e3_h2[i]
-                v += E3_PEAK_FACTOR * math.sqrt(max(float((ch @ X @ ch.T).item()), 0.0))
-        k = models.scenario[i]
-        out[k] = v if np.isnan(out[k]) else max(out[k], v)
-    return out, used
-
-
-def h2_bound(models: Models):
-    """Worst RMS of du/dt [V/s] over the frozen models from the noise model, and each Gramian.
-
-    For a fixed stable model the smallest X with ``A X + X A' + B B' <= 0`` is the controllability
-    Gramian (the Lyapunov equation), so the P-step of the H2 part is solved exactly by it; the
-    gain-step keeps the LMI form with X as a variable.
-    """
-    worst, Xs = 0.0, []
-    for A, C in zip(models.A_h2, models.C_h2):
-        if np.linalg.eigvals(A).real.max() >= 0:
-            return math.inf, None
-        X = solve_continuous_lyapunov(A, -models.B_h2 @ models.B_h2.T)
-        X = 0.5 * (X + X.T)
-        Xs.append(X)
-        worst = max(worst, float(np.trace(C @ X @ C.T)))
-    return TIME_SCALE * math.sqrt(max(worst, 0.0)), Xs
 
 
 @dataclass
@@ -374,10 +121,10 @@ def solve_lmi(problem, modelset, cert_fn, *, target: float, max_iter: int = 30,
         if np.all(ok):
             e3_scale = np.asarray(e3_start, dtype=float) / proxy0
 
-    def e3_of(mods, alphas=None):
+    def e3_of(mods, alphas=None, gramians=None):
         if e3_scale is None:
             return None, None
-        proxy, used = e3_proxy(mods, count, noisy, alphas)
+        proxy, used = e3_proxy(mods, count, noisy, alphas, gramians)
         return e3_scale * proxy, used
 
     def analyse(z, hint=None) -> _Point:
@@ -385,13 +132,13 @@ def solve_lmi(problem, modelset, cert_fn, *, target: float, max_iter: int = 30,
         mods = modelset(gains)
         pk, a, Q, M = peak_bound(mods, hint)
         h2, X = h2_bound(mods)
-        e3, e3_alphas = e3_of(mods)
+        e3, e3_alphas = e3_of(mods, gramians=X)
         psteps[0] += 1
         cert = cert_fn(gains, e3=e3) if e3 is None or np.all(np.isfinite(e3)) else math.inf
         return _Point(z, mods, pk, a, Q, M, h2, X, cert, e3, e3_alphas)
 
-    def cert_smooth(gains, mods, alphas):
-        e3, _ = e3_of(mods, alphas)
+    def cert_smooth(gains, mods, alphas, gramians):
+        e3, _ = e3_of(mods, alphas, gramians)
         return cert_fn(gains, rounded=False, e3=e3)
 
     cert_max = problem.bound if cert_target is None else cert_target
@@ -514,15 +261,16 @@ class _GainSDP:
                     p.value = x
             else:
                 target.value = v
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                self.prob.solve(**_SOLVER)
-        except cp.error.SolverError:
-            return None
-        if self.prob.status not in ("optimal", "optimal_inaccurate") or self.d.value is None:
-            return None
-        return np.asarray(self.d.value)
+        for settings in _SOLVERS:
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    self.prob.solve(**settings)
+            except cp.error.SolverError:
+                continue
+            if self.prob.status in ("optimal", "optimal_inaccurate") and self.d.value is not None:
+                return np.asarray(self.d.value)
+        return None
 
 
 def _linearise(problem, modelset, pt, lo, hi, target, cert_smooth, wl, ref_h2,
@@ -535,15 +283,16 @@ def _linearise(problem, modelset, pt, lo, hi, target, cert_smooth, wl, ref_h2,
     base = pt.models
     diffs, dcert, dloop, dh2 = [], np.zeros(nz), np.zeros(nz), np.zeros(nz)
     # smooth (unrounded) certified bound, e3 proxy at this point's alphas (envelope theorem)
-    cert0 = cert_smooth(problem.gains(np.exp(pt.z)), base, pt.e3_alphas)
+    cert0 = cert_smooth(problem.gains(np.exp(pt.z)), base, pt.e3_alphas, pt.X)
     for j in range(nz):
         zj = pt.z.copy()
         zj[j] += h
         gj = problem.gains(np.exp(zj))
         mj = modelset(gj)
         diffs.append(mj)
-        dcert[j] = (cert_smooth(gj, mj, pt.e3_alphas) - cert0) / h
-        dh2[j] = (h2_bound(mj)[0] - pt.h2) / h
+        h2j, Xj = h2_bound(mj)
+        dcert[j] = (cert_smooth(gj, mj, pt.e3_alphas, Xj) - cert0) / h
+        dh2[j] = (h2j - pt.h2) / h
         if wl is not None:
             dloop[j] = (math.log(max(mj.loop_peak, 1e-300))
                         - math.log(max(base.loop_peak, 1e-300))) / h
