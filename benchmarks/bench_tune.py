@@ -11,7 +11,10 @@ tuning.json; later runs pay nothing). The defaults are simulated on the same pla
 
 Usage::
 
-    python benchmarks/bench_tune.py --out DIR [--short]
+    python benchmarks/bench_tune.py --out DIR [--short] [--methods lmi,nlp] [--repeat N]
+
+``--repeat N`` runs each command N times and reports the fastest (all are in the JSON), with
+its CPU time: on the shared machine, wall time over CPU time says how loaded it was.
 
 ``--short`` (the test): the ideal plant, 0.5 s, lmi only, 1 iteration.
 """
@@ -20,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import subprocess
 import sys
 import time
@@ -33,14 +37,26 @@ START = Path(__file__).resolve().parent.parent / "studies" / "rig_start_gains.to
 CTRL = "rbfsmeso-corrected"
 
 
-def run_tune(method: str, bound: float, out: Path, extra: list[str]) -> dict:
+def run_tune(method: str, bound: float, out: Path, extra: list[str], repeat: int = 1) -> dict:
+    """The command ``repeat`` times: wall time from outside and the child's CPU time (user +
+    system, from the OS), whose ratio shows how much of a core the shared machine gave it."""
     cmd = [sys.executable, "-m", "ehopt.cli", "tune", "--controller", CTRL, "--bound", str(bound),
            "--method", method, "--out", str(out), *extra]
-    t0 = time.perf_counter()
-    proc = subprocess.run(cmd, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    data = json.loads((out / "tuning.json").read_text()) if (out / "tuning.json").exists() else {}
-    return {"method": method, "exit": proc.returncode, "command_wall_s": wall,
+    walls, cpus, owns = [], [], []
+    for _ in range(repeat):
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
+        proc = subprocess.run(cmd, capture_output=True, text=True)
+        walls.append(time.perf_counter() - t0)
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(r1.ru_utime - r0.ru_utime + r1.ru_stime - r0.ru_stime)
+        data = (json.loads((out / "tuning.json").read_text())
+                if (out / "tuning.json").exists() else {})
+        owns.append(data.get("wall_s"))
+    k = int(min(range(repeat), key=walls.__getitem__))
+    return {"method": method, "exit": proc.returncode, "command_wall_s": walls[k],
+            "command_cpu_s": cpus[k], "cpu_share": cpus[k] / walls[k],
+            "command_wall_s_all": walls, "command_cpu_s_all": cpus, "own_wall_s": owns[k],
             "stderr": proc.stderr.strip().splitlines()[-1:] if proc.returncode else [],
             "result": data}
 
@@ -83,6 +99,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--short", action="store_true")
     ap.add_argument("--bound", type=float, default=None, help="E_max [m] (rig: 6e-3)")
+    ap.add_argument("--methods", default=None, help="comma-separated subset of lmi,nlp")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs per method; the fastest is reported, all are listed")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     if args.short:
@@ -93,14 +112,21 @@ def main(argv=None) -> int:
         params, bound, duration = "rig", args.bound or 6e-3, None
         extra = ["--params", "rig", "--gains", str(START)]
         runs = [("lmi", "lmi"), ("nlp", "nlp")]
+    if args.methods:
+        runs = [(m, m) for m in args.methods.split(",")]
     defaults = defaults_on(params, duration)
     report = {"bound_m": bound, "params": params or "ideal", "defaults": defaults, "runs": []}
     for method, label in runs:
-        r = run_tune(method, bound, args.out / label, extra)
+        r = run_tune(method, bound, args.out / label, extra, args.repeat)
         r["label"] = label
         r["targets"] = targets(defaults, r["result"], bound)
         report["runs"].append(r)
-        print(f"{label}: exit {r['exit']}, {r['command_wall_s']:.1f} s, targets {r['targets']}")
+        own = r["own_wall_s"]
+        print(f"{label}: exit {r['exit']}, {r['command_wall_s']:.1f} s wall "
+              f"({r['command_cpu_s']:.1f} s CPU, {100 * r['cpu_share']:.0f} % of a core; "
+              f"tune's own wall_s {own if own is None else round(own, 2)}; all walls "
+              + ", ".join(f"{w:.1f}" for w in r["command_wall_s_all"])
+              + f"), targets {r['targets']}")
     atomic_write_text(args.out / "bench_tune.json", json.dumps(report, indent=2) + "\n")
     return 0
 

@@ -14,7 +14,9 @@ def test_tune_pareto_short(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     data = json.loads((tmp_path / "tune_pareto.json").read_text())
     front = data["fronts"][0]["points"]
-    assert len(front) == 1 and all(p["feasible"] for p in front)
+    assert len(front) == 2 and all(p["feasible"] for p in front)
+    assert all(p["dominated"] in (True, False) for p in front)  # the front is marked
+    assert not all(p["dominated"] for p in front)
     assert all(p["certified_bound_m"] <= p["bound_m"] for p in front)
     assert {"paper, noise x1", "defaults, noise x1"} <= set(data["points"])
     assert (tmp_path / "pareto.png").stat().st_size > 0
