@@ -199,7 +199,8 @@ def test_cli_tune_lmi_writes_gains_usable_by_simulate_and_claims(tmp_path, capsy
                  "--out", str(out), "--json"])
     data = json.loads(capsys.readouterr().out)
     assert code == 0, data["outer_iterations"]
-    assert {p.name for p in out.iterdir()} == {"gains.toml", "tuning.json", "tuning.png"}
+    assert {p.name for p in out.iterdir() if not p.name.startswith(".")} == {
+        "gains.toml", "tuning.json", "tuning.png"}
     sc = data["scenarios"]["high-speed"]
     for k in ("before", "after"):
         assert {"max_abs_error_m", "activity", "max_abs_u"} <= set(sc[k])

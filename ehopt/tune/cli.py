@@ -1,23 +1,21 @@
 """``ehopt tune``: arguments, validation before any computation, and the output folder.
 
-Registered from :mod:`ehopt.cli` by :func:`add_parser`. Outputs go to a temporary folder beside
-``--out`` and are moved in file by file (each move atomic), ``gains.toml`` last and only when the
-result is feasible.
+Registered from :mod:`ehopt.cli` by :func:`add_parser`. The output folder is checked before any
+computation and the outputs are written as one result set (``tune``) through
+:class:`ehopt.outputs.ResultFolder`: ``gains.toml`` only when the result is feasible, so an
+infeasible run also removes a previous run's gains (they belong to the same set).
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 from ..errors import InputError
+from ..outputs import ResultFolder, check_output_dir, dumps_json, provenance, write_json
 
-__all__ = ["add_parser", "check_out_dir", "write_outputs"]
+__all__ = ["add_parser", "write_outputs"]
 
 EXIT_INFEASIBLE = 1
 
@@ -51,19 +49,6 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run_command)
 
 
-def check_out_dir(path: Path | None) -> None:
-    """Fail before computing if ``path`` cannot become an output folder."""
-    if path is None:
-        return
-    if path.exists() and not path.is_dir():
-        raise InputError("--out", str(path), "a folder (this is a file)")
-    parent = path.resolve().parent
-    while not parent.exists():
-        parent = parent.parent
-    if not os.access(parent, os.W_OK):
-        raise InputError("--out", str(path), "a folder in a writable place")
-
-
 def _problem(args):
     from ..cli import _controller_and_gains
     from ..rig import load_params
@@ -93,7 +78,7 @@ def run_command(args) -> int:
     from .run import Infeasible, tune
 
     problem = _problem(args)
-    check_out_dir(args.out)
+    out = check_output_dir(args.out) if args.out is not None else None
     bar = Progress(1.0, f"tune/{args.method}")
     opts = {} if args.max_iter is None else {"max_iter": args.max_iter}
 
@@ -107,10 +92,12 @@ def run_command(args) -> int:
         outcome, code, message = exc.outcome, EXIT_INFEASIBLE, str(exc)
     bar.close()
     data = outcome.to_json()
-    if args.out is not None:
-        write_outputs(args.out, outcome, data)
+    data["provenance"] = provenance(plant=problem.plant, gains=outcome.gains,
+                                    controller=problem.controller)
+    if out is not None:
+        write_outputs(out, outcome, data)
     if args.json:
-        print(json.dumps(_finite(data)))
+        print(dumps_json(data))
     else:
         _summary(outcome)
     if message:
@@ -130,37 +117,13 @@ def _summary(outcome) -> None:
           + f"; {outcome.wall_s:.3g} s")
 
 
-def _finite(obj):
-    """JSON without NaN/inf (None instead)."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {str(k): _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    if hasattr(obj, "item"):
-        return _finite(obj.item())
-    return obj
-
-
 def write_outputs(out: Path, outcome, data: dict) -> None:
-    """tuning.json and tuning.png always, gains.toml only when feasible; never half-written."""
+    """tuning.json and tuning.png always, gains.toml only when feasible; one result set."""
     from ..plotting import save_figure
     from .plot import plot_iterations
 
-    out.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=".tune-", dir=out))
-    try:
-        (tmp / "tuning.json").write_text(json.dumps(_finite(data), indent=2, allow_nan=False)
-                                         + "\n")
+    with ResultFolder(out, "tune") as tmp:
+        write_json(tmp / "tuning.json", data)
         save_figure(plot_iterations(outcome), tmp / "tuning.png")
-        names = ["tuning.json", "tuning.png"]
         if outcome.feasible:
             outcome.gains.to_toml(tmp / "gains.toml")
-            names.append("gains.toml")
-        elif (out / "gains.toml").exists() and (out / "tuning.json").exists():
-            (out / "gains.toml").unlink()  # a previous tune's gains must not outlive this result
-        for name in names:
-            os.replace(tmp / name, out / name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
