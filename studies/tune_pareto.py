@@ -8,7 +8,7 @@
    certified) is a point (certified bound and simulated max |e1| against RMS du/dt, worst
    scenario); the **non-dominated** ones in (certified bound, activity) form the front, the
    dominated ones are drawn hollow. The NLP, minutes per solve, gets two bounds at both noise
-   levels, 20 iterations per outer run, and its second bound only from the first one's
+   levels, 30 iterations per outer run, and its second bound only from the first one's
    result. The paper's gains and the hand-chosen defaults are simulated on the same plant and
    drawn as points.
 2. At one bound, tune (lmi) with the valve bandwidth and, separately, the sample rate varied, and
@@ -193,7 +193,7 @@ def main(argv=None) -> int:
         noise_levels, duration, max_iter = [0.5, 1.0], None, 30
         bounds = [3e-3, 4e-3, 6e-3, 8e-3, 1.2e-2]
         methods = args.methods.split(",")
-        nlp_bounds, nlp_iter = [4e-3, 8e-3], 20  # the NLP takes minutes per solve
+        nlp_bounds, nlp_iter = [4e-3, 8e-3], 30  # the NLP takes minutes per solve
         start = CorrectedGains.from_dict(read_toml(START)["gains"])
         sweeps = {"valve_bandwidth": [50.0, 100.0, 200.0], "sample_rate": [1000.0, 2000.0,
                                                                            5000.0]}
