@@ -15,7 +15,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.signal import lfilter
 
 from .params import RigParams
 
@@ -51,5 +50,7 @@ def noise_sequence(rig: RigParams, n_samples: int, period: float) -> np.ndarray:
         b = math.sqrt(1.0 - a * a)
         # first row drawn from the stationary law (unit variance), the filter continues from it
         zi = a * w[:1]
+        from scipy.signal import lfilter  # only here: importing scipy.signal costs 0.3-0.8 s
+
         w = np.vstack([w[:1], lfilter([b], [1.0, -a], w[1:], axis=0, zi=zi)[0]])
     return w * levels
