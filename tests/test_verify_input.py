@@ -443,3 +443,26 @@ def test_maximize_region_lowers_the_refuted_level_by_a_probe_counterexample(caps
     assert code == 3 and out["region_certified"] is None, out
     assert 1e-6 < out["region_refuted"] < 1.02e-6
 
+
+
+def test_verify_json_and_certificates_never_hold_bare_nan(tmp_path, monkeypatch, capsys):
+    """A non-finite figure (a condition of inf, a rate of NaN boxes/s) is written as null, in the
+    --json line and in the certificate: other JSON parsers reject bare NaN/Infinity."""
+    from ehopt.cli import main
+    from ehopt.verify import check
+
+    def strict(text):
+        return json.loads(text, parse_constant=lambda c: pytest.fail(f"bare {c} in JSON"))
+
+    original = check.VerificationResult.summary
+    monkeypatch.setattr(check.VerificationResult, "summary",
+                        lambda self: {**original(self), "boxes_per_s": float("nan")})
+    original_cert = check.VerificationResult.certificate
+    monkeypatch.setattr(check.VerificationResult, "certificate",
+                        lambda self: {**original_cert(self), "worst": float("inf")})
+    claim = tmp_path / "c.toml"
+    claim.write_text('[claim]\nsystem = "expression"\nlyapunov = "x^2"\nlevel = 0.01\n'
+                     '[dynamics]\nx = "-x"\n[states]\nx = [-1.0, 1.0]\n')
+    assert main(["verify", str(claim), "--json"]) == 0
+    assert strict(capsys.readouterr().out.strip().splitlines()[-1])["boxes_per_s"] is None
+    assert strict(check.certificate_path(claim).read_text())["worst"] is None

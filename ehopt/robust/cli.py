@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
 import math
 import sys
 from pathlib import Path
 
 from ..errors import InputError
+from ..outputs import dumps_json
 
 __all__ = ["montecarlo_args", "cmd_montecarlo"]
 
@@ -107,7 +107,7 @@ def cmd_montecarlo(args) -> int:
     else:
         data = summary(res, gains_file=args.gains)
     if args.json:
-        print(json.dumps(data))
+        print(dumps_json(data))
     else:
         q = data["quantiles"]
         nom = data["nominal"] or {}

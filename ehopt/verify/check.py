@@ -9,7 +9,6 @@ simulation started from it.
 
 from __future__ import annotations
 
-import json
 import math
 import platform
 import time
@@ -20,6 +19,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError
+from ..outputs import dumps_json
 from ..records import atomic_write_text
 from .claims import Claim, Problem, load_claim
 
@@ -149,7 +149,7 @@ class VerificationResult:
             if self.claim.path is None:
                 raise ValueError("claim has no file; give a path")
             path = certificate_path(self.claim.path)
-        text = json.dumps(self.certificate(), indent=2) + "\n"
+        text = dumps_json(self.certificate(), indent=2) + "\n"  # null, never bare NaN
         try:  # an unchanged certificate is left alone (same bytes, same file)
             if path.read_text(encoding="utf-8") == text:
                 return path

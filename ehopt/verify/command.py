@@ -8,12 +8,12 @@ code is the worst of the files' (docs/verification.md, "Folder runs").
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 from pathlib import Path
 
 from ..errors import InputError
+from ..outputs import dumps_json
 
 __all__ = ["run_verify", "claim_code", "worst", "writable", "SEVERITY"]
 
@@ -96,7 +96,7 @@ def run_verify(args, claim_files) -> int:
         if isinstance(claim, InputError):
             print(f"ehopt: {_one_line(claim)}", file=sys.stderr)
             if args.json:
-                print(json.dumps({"claim": f.stem, "file": str(f), "status": "bad input",
+                print(dumps_json({"claim": f.stem, "file": str(f), "status": "bad input",
                                   "message": _one_line(claim)}))
             else:
                 print(f"{f.stem}: bad input - {_one_line(claim)}")
@@ -106,7 +106,7 @@ def run_verify(args, claim_files) -> int:
             res.write_certificate()
         codes.append(claim_code(res.status, claim.expect) if folder else res.exit_code)
         if args.json:
-            print(json.dumps(res.summary()))
+            print(dumps_json(res.summary()))
         else:
             wall = res.stats.get("wall_s")
             took = f" [{wall:.3g} s]" if wall is not None else ""
@@ -120,7 +120,7 @@ def _maximize(claim, args) -> int:
     res = maximize_region(claim, rtol=args.region_tol,
                           max_seconds=args.max_seconds or claim.budget["max_seconds"])
     if args.json:
-        print(json.dumps({"claim": claim.name, "hash": claim.hash, **res.summary()}))
+        print(dumps_json({"claim": claim.name, "hash": claim.hash, **res.summary()}))
     else:
         print(f"{claim.name}: region - {res.message} [{res.wall_s:.3g} s]")
     return res.exit_code
