@@ -72,17 +72,7 @@ class ClosedLoop:
         nominal: PlantParams | None = None,
     ) -> np.ndarray:
         """Parameter vector ``p`` for ``rhs``/``outputs``; ``nominal`` defaults to ``plant``."""
-        gains_type = self.controller.gains_type
-        if not isinstance(gains, gains_type):
-            raise InputError(
-                "gains",
-                type(gains).__name__,
-                f"{gains_type.__name__} for controller {self.controller.name!r}",
-            )
-        nominal = plant if nominal is None else nominal
-        return np.concatenate(
-            [plant.to_vector(), nominal.to_vector(), gains.to_vector(), scenario.to_vector()]
-        )
+        return pack_parameters(self.controller, plant, gains, scenario, nominal)
 
     def initial_state(
         self,
@@ -100,6 +90,28 @@ class ClosedLoop:
     def index(self, name: str) -> int:
         """Row of a state name in x."""
         return self.state_names.index(name)
+
+
+def pack_parameters(
+    controller: Controller,
+    plant: PlantParams,
+    gains: Record,
+    scenario: Scenario,
+    nominal: PlantParams | None = None,
+    *extra: Record,
+) -> np.ndarray:
+    """``[plant, nominal, gains, scenario, *extra]`` as one vector, the gains checked against the
+    controller's record type (``nominal`` defaults to ``plant``; the rig's loop appends its
+    record as ``extra``)."""
+    gains_type = controller.gains_type
+    if not isinstance(gains, gains_type):
+        raise InputError(
+            "gains",
+            type(gains).__name__,
+            f"{gains_type.__name__} for controller {controller.name!r}",
+        )
+    nominal = plant if nominal is None else nominal
+    return np.concatenate([r.to_vector() for r in (plant, nominal, gains, scenario, *extra)])
 
 
 def build_closed_loop(controller: str | Controller) -> ClosedLoop:

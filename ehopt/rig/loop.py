@@ -25,9 +25,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..closedloop import BASE_OUTPUTS
+from ..closedloop import BASE_OUTPUTS, pack_parameters
 from ..controllers.base import ControlContext, ControlLaw, Controller, get_controller
-from ..errors import InputError
 from ..params import PlantParams
 from ..plant import STATE_NAMES, truth_rhs
 from ..records import Record
@@ -107,16 +106,7 @@ class SampledLoop:
         nominal: PlantParams | None = None,
     ) -> np.ndarray:
         """Parameter vector ``[plant, nominal, gains, scenario, rig]``."""
-        gains_type = self.controller.gains_type
-        if not isinstance(gains, gains_type):
-            raise InputError(
-                "gains",
-                type(gains).__name__,
-                f"{gains_type.__name__} for controller {self.controller.name!r}",
-            )
-        nominal = plant if nominal is None else nominal
-        return np.concatenate([plant.to_vector(), nominal.to_vector(), gains.to_vector(),
-                               scenario.to_vector(), rig.to_vector()])
+        return pack_parameters(self.controller, plant, gains, scenario, nominal, rig)
 
     def initial_state(
         self,
