@@ -83,13 +83,17 @@ class ClosedLoop:
     ) -> np.ndarray:
         """Plant at rest at y = 0 with both chambers at (p_s + p_r)/2, then the controller's x0."""
         nominal = plant if nominal is None else nominal
-        pm = 0.5 * (plant.supply_pressure + plant.return_pressure)
-        x_plant = np.array([0.0, 0.0, pm, pm])
-        return np.concatenate([x_plant, self.law.x0(nominal, gains, scenario)])
+        return np.concatenate([rest_state(plant), self.law.x0(nominal, gains, scenario)])
 
     def index(self, name: str) -> int:
         """Row of a state name in x."""
         return self.state_names.index(name)
+
+
+def rest_state(plant: PlantParams) -> np.ndarray:
+    """Plant states ``[y, v, p1, p2]`` at rest: y = 0, v = 0, both chambers at (p_s + p_r)/2."""
+    pm = 0.5 * (plant.supply_pressure + plant.return_pressure)
+    return np.array([0.0, 0.0, pm, pm])
 
 
 def pack_parameters(

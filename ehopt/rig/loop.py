@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..closedloop import BASE_OUTPUTS, pack_parameters
+from ..closedloop import BASE_OUTPUTS, pack_parameters, rest_state
 from ..controllers.base import ControlContext, ControlLaw, Controller, get_controller
 from ..params import PlantParams
 from ..plant import STATE_NAMES, truth_rhs
@@ -117,10 +117,11 @@ class SampledLoop:
     ) -> np.ndarray:
         """At rest at y = 0, chambers at (p_s + p_r)/2, spool closed, the controller's x0."""
         nominal = plant if nominal is None else nominal
-        pm = 0.5 * (plant.supply_pressure + plant.return_pressure)
-        xp = [0.0, 0.0, pm, pm] + [0.0] * self.valve_order
-        held = [0.0, 0.0, 0.0, pm, pm]
-        return np.concatenate([xp, self.law.x0(nominal, gains, scenario), held])
+        x_rest = rest_state(plant)
+        spool = np.zeros(self.valve_order)
+        # HELD_STATES: u_held, u_command_held, then the measured y, p1, p2 of the rest state
+        held = np.array([0.0, 0.0, x_rest[0], x_rest[2], x_rest[3]])
+        return np.concatenate([x_rest, spool, self.law.x0(nominal, gains, scenario), held])
 
 
 def build_sampled_loop(
