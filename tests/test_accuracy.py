@@ -9,7 +9,7 @@
 * The corrected RBFSMESO law: along its whole 20-s trajectory of both scenarios, the plant rows
   of ehopt's closed-loop right-hand side against the plant equations written again here in
   vectorised numpy (and the recorded reference and load against their formulas).
-* The README's speed-table accuracy column and its model-agreement sentence, recomputed, so a
+* The speed table's (docs/results.md) accuracy column and its model-agreement sentence, recomputed, so a
   stale figure fails (the accuracy figures only; timings vary and are never checked).
 """
 
@@ -149,7 +149,8 @@ def test_corrected_law_plant_rows_match_the_independent_model_over_20_s(scenario
 
 
 def _readme() -> str:
-    return (ROOT / "README.md").read_text()
+    """The speed table and the model-agreement sentence live in docs/results.md."""
+    return (ROOT / "docs" / "results.md").read_text()
 
 
 def _same_at_printed_precision(printed: str, value: float) -> bool:
@@ -160,7 +161,7 @@ def _same_at_printed_precision(printed: str, value: float) -> bool:
 
 
 def test_readme_speed_table_accuracy_is_current(reference, pid_runs, bench):
-    """The 'max abs dy [um]' column of the README's speed table and the model agreement."""
+    """The 'max abs dy [um]' column of the speed table (docs/results.md) and the model agreement."""
     text = _readme()
     t, y_ref = reference["high-speed"]
     rows = dict(re.findall(r"\| ehopt RK4, compiled \| dt = (1e-\d) \|[^|]*\| ([0-9.e-]+) \|",

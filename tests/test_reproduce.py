@@ -38,22 +38,26 @@ def full_rows():
     return {(r["controller"], r["scenario"]): r for r in repro.rows}
 
 
-def _readme_rows() -> dict:
-    """The README's reproduction table: (controller, scenario) -> cells."""
-    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    section = text.split("### Reproduction of the paper", 1)[1].split("\n\n*", 1)[0]
+DOCS_WITH_THE_TABLE = ("README.md", "docs/results.md")
+
+
+def _readme_rows(name: str = "README.md") -> dict:
+    """The reproduction table of ``name`` (README or docs/results.md): (controller, scenario) ->
+    cells (the only table whose third column is an integration method)."""
+    text = (Path(__file__).resolve().parents[1] / name).read_text()
     rows = {}
-    for line in section.splitlines():
+    for line in text.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
         if len(cells) >= 8 and cells[2].startswith(("rk4", "cvodes")):
             rows[(cells[0].split(" ")[0], cells[1])] = cells
     return rows
 
 
-def test_readme_reproduction_table_is_current(full_rows):
-    """The README's max-error and ESO columns for PID and the corrected law, as `ehopt
-    reproduce` prints them (the paper-faithful rows: the slow test below)."""
-    readme = _readme_rows()
+@pytest.mark.parametrize("name", DOCS_WITH_THE_TABLE)
+def test_readme_reproduction_table_is_current(full_rows, name):
+    """The README's (and docs/results.md's) max-error and ESO columns for PID and the corrected
+    law, as `ehopt reproduce` prints them (the paper-faithful rows: the slow test below)."""
+    readme = _readme_rows(name)
     assert len(readme) == 6
     for (ctrl, scen), row in full_rows.items():
         cells = readme[(ctrl, scen)]
@@ -64,8 +68,9 @@ def test_readme_reproduction_table_is_current(full_rows):
 
 
 @pytest.mark.slow
-def test_readme_paper_faithful_rows_are_current():
-    readme = _readme_rows()
+@pytest.mark.parametrize("name", DOCS_WITH_THE_TABLE)
+def test_readme_paper_faithful_rows_are_current(name):
+    readme = _readme_rows(name)
     repro = reproduce(None, runs=[RunSpec("rbfsmeso", "rk4", 5e-6)], plots=False)
     for row in repro.rows:
         cells = readme[("rbfsmeso", row["scenario"])]

@@ -390,7 +390,7 @@ def test_maximize_region_brackets_the_true_level(capsys, tmp_path):
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     lo, hi = out["region_certified"], out["region_refuted"]
     true = _vdp_true_level()
-    assert abs(true - 2.30448) < 1e-4  # the level quoted in the claims and the README
+    assert abs(true - 2.30448) < 1e-4  # the level quoted in the claims and docs/results.md
     assert lo <= true <= hi and (hi - lo) / true <= 0.02, (lo, true, hi)
     assert out["region_inside_box"] is True and out["region_vacuous"] is False
     V, Vdot = _vdp_exact(out["region_counterexample"]["point"])
