@@ -188,6 +188,8 @@ _points = st.floats(-3, 3).filter(lambda v: v == 0 or abs(v) >= 1e-2)
 @given(_expressions(), _points, _points)
 @example("sin(log((1) - (1)))", 0.0, 0.0)
 @example("exp(exp(7))", 0.0, 0.0)
+@example("max(sin(cos(1)), sin(cos(1)))", 0.0, 0.0)
+@example("min(sin(cos(1)), sin(cos(1)) + 0)", 0.0, 0.0)
 def test_exact_evaluation_encloses_the_value(text, a, b):
     """The 256-bit interval walk of the SX instructions agrees with CasADi's float value."""
     try:
@@ -195,8 +197,10 @@ def test_exact_evaluation_encloses_the_value(text, a, b):
             e = parse_expression(text, {"x": x, "y": y})
     except InputError as exc:
         # a constant piece outside its domain, e.g. log(1 - 1): refused at parse time, as it must be
-        # or one beyond the double range, e.g. exp(exp(7))
-        assert "constants inside the domain" in str(exc) or "double range" in str(exc), exc
+        # or one beyond the double range, e.g. exp(exp(7)), or a comparison of two different
+        # constant expressions whose order no interval decides, e.g. min(c, c + 0)
+        assert ("constants inside the domain" in str(exc) or "double range" in str(exc)
+                or "sign can be decided" in str(exc)), exc
         assume(False)
     p = col.symbols
     f = ca.Function("f", [x, y, p], [e])

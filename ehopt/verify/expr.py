@@ -392,6 +392,9 @@ def parse_expression(
             s = _sign_of(args[0], field, text)
             return _Const(None, (lambda: e0()) if s >= 0 else (lambda: -e0()), where)
         if name in ("min", "max"):
+            if args[0].text == args[1].text:
+                # the same expression is the same real: a tie that no interval can decide
+                return args[0]
             d = _sign_of(sub(args[0], args[1]), field, text)
             first = (d <= 0) if name == "min" else (d >= 0)
             return args[0] if first else args[1]
