@@ -66,7 +66,8 @@ def _run(controller: str, scenario: str, case: str, duration: float, repeats: in
 
 
 def render_markdown(data: dict) -> str:
-    """The rig table (docs/results.md): one row per controller and scenario, ideal and rig side by side."""
+    """The rig table (docs/results.md): one row per controller and scenario, ideal and rig
+    side by side."""
     lines = [
         f"Simulated {data['duration_s']:g} s at dt = 1e-4 s, default gains; run time best of "
         f"{data['repeats']}, compile excluded.",

@@ -9,8 +9,9 @@
 * The corrected RBFSMESO law: along its whole 20-s trajectory of both scenarios, the plant rows
   of ehopt's closed-loop right-hand side against the plant equations written again here in
   vectorised numpy (and the recorded reference and load against their formulas).
-* The speed table's (docs/results.md) accuracy column and its model-agreement sentence, recomputed, so a
-  stale figure fails (the accuracy figures only; timings vary and are never checked).
+* The speed table's (docs/results.md) accuracy column and its model-agreement sentence,
+  recomputed, so a stale figure fails (the accuracy figures only; timings vary and are never
+  checked).
 """
 
 import importlib.util

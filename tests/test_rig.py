@@ -220,7 +220,8 @@ def test_cli_rig_preset_is_worse_than_ideal(capsys):
 
 
 def test_rig_benchmark_short_mode(tmp_path):
-    """The rig table of docs/results.md comes from benchmarks/bench_rig.py; its short mode runs (PID)."""
+    """The rig table of docs/results.md comes from benchmarks/bench_rig.py; its short mode runs
+    (PID)."""
     script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_rig.py"
     proc = subprocess.run([sys.executable, str(script), "--short", "--out", str(tmp_path)],
                           check=True, timeout=300, capture_output=True, text=True)
