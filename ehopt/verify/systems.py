@@ -34,10 +34,25 @@ from ..params import PlantParams
 from ..plant import design_f1, design_f2, design_g
 from .identity import is_identically_zero
 
-__all__ = ["System", "build_system", "SYSTEMS"]
+__all__ = ["System", "build_system", "SYSTEMS", "MODEL_ERROR_INPUTS"]
 
 SYSTEMS = ("linear", "expression", "step1", "step2", "combined")
 _CHECK_POINTS = 40
+
+MODEL_ERROR_INPUTS = {
+    "mass": ("true_mass", "acc_f"),
+    "viscous_damping": ("true_viscous_damping", "vel_f"),
+    "friction_amplitude": ("true_friction_amplitude", "fric_f"),
+}
+"""Plant parameters of the velocity equation a step-1 claim may quantify over a box: per field,
+the input holding the true plant's value and the input holding the ESO-filtered signal it
+multiplies (acceleration v', velocity v, friction shape tanh(v/v_f)). With the ESO's lumped
+disturbance ``d1_eff = x2' - (x3/m - f1(x2))`` (nominal m, f1) the true plant enters s1' only
+through ``d1~ = G d1_eff`` with ``d1_eff = f/m + (1 - m_t/m) v' + ((B - B_t) v + (A_f - A_ft)
+tanh(v/v_f))/m`` (proven exactly below); ``G = 1 - w^3/(s + w)^3`` is the ESO's error filter, so
+``d1~ = d1_tilde + (1 - true_mass/mass) acc_f + ((viscous_damping - true_viscous_damping) vel_f +
+(friction_amplitude - true_friction_amplitude) fric_f)/mass`` with ``d1_tilde = G f/m``,
+``acc_f = G v'``, ``vel_f = G v``, ``fric_f = G tanh(v/v_f)``."""
 
 
 @dataclass(frozen=True)
@@ -174,8 +189,10 @@ def _controller_system(spec: dict) -> System:
         return -g["mu"] * s1 - (2 / math.pi) * g["eta1"] * ca.atan(g["K1"] * s1) + d1t + e3 / mass
 
     n_nodes = ctrl.layout.size
+    uncertain = _uncertain_fields(spec) if kind == "step1" else ()
     if kind == "step1":
-        states, inputs = ("s1",), ("d1_tilde", "e3")
+        extra = tuple(n for f in uncertain for n in MODEL_ERROR_INPUTS[f])
+        states, inputs = ("s1",), ("d1_tilde", "e3", *extra)
         x, xs = _syms(states)
         w, ws = _syms(inputs)
         s1 = xs["s1"]
@@ -185,6 +202,9 @@ def _controller_system(spec: dict) -> System:
             + ws["d1_tilde"]
             + ws["e3"] / m
         )
+        for fld in uncertain:  # the ESO-filtered model error of a plant in the box
+            true, sig = (ws[n] for n in MODEL_ERROR_INPUTS[fld])
+            f += (1 - true / m) * sig if fld == "mass" else (P[fld] - true) * sig / m
     elif kind == "combined":
         states, inputs = ("e1", "s1", "s2"), ("d1_tilde", "w")
         x, xs = _syms(states)
@@ -225,8 +245,11 @@ def _controller_system(spec: dict) -> System:
                          "(rbfsmeso, rbfsmeso-printed); use a combined claim for the corrected law")
     # step 2: its s2' is combined's s2' = -SW(s2) + w (proven), with w written out by definitions
     checks["error_dynamics"] = _check_error_dynamics(
-        d, G, P, s1_rate, switching, corrected, "step1" if kind == "step1" else "combined"
+        d, G, P, s1_rate, switching, corrected, "step1" if kind == "step1" else "combined",
+        **({"true_plant": True} if uncertain else {}),
     )
+    if uncertain:
+        checks["error_dynamics"]["uncertain_parameters"] = list(uncertain)
     if kind == "step2":
         checks["error_dynamics"]["assumptions"] += (
             "; step 2 writes w = W_f~' h - eps_f - (W_g~' h - eps_g) u + d2 + delta by the "
@@ -239,6 +262,21 @@ def _controller_system(spec: dict) -> System:
                          f"distinct names ({', '.join(clash)} is used twice)")
     names = {**xs, **ws, **G, **P}
     return System(kind, states, inputs, x, w, f, names, checks)
+
+
+def _uncertain_fields(spec: dict) -> tuple[str, ...]:
+    """Velocity-equation fields a step-1 claim quantifies (both of their inputs listed)."""
+    names = set(spec.get("inputs", ()))
+    out = []
+    for fld, pair in MODEL_ERROR_INPUTS.items():
+        if pair[0] in names or pair[1] in names:
+            missing = [n for n in pair if n not in names]
+            if missing:
+                raise InputError(f"inputs.{missing[0]}", None,
+                                 f"a box for {' and '.join(pair)} together (the {fld} of a plant "
+                                 "in the box and the ESO-filtered signal it multiplies)")
+            out.append(fld)
+    return tuple(out)
 
 
 def _sample_physical(rng, d, P: dict, G: dict) -> dict:
@@ -339,7 +377,7 @@ def _adaptive_coefficients(d, G: dict, P: dict):
     )
 
 
-def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
+def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind, true_plant=False) -> dict:
     """Compare the reduced e1', s1', s2' with the controller's expressions along the true plant.
 
     The true plant is the design model: x2' = x3/m - f1 + d1 and x3' = g(u, x) u - f2 + d2 with
@@ -356,6 +394,18 @@ def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
     u = d.law.u  # unsaturated: the reduced form assumes g_hat u equals the law's bracket
     x3 = T["x3"]
     x2_dot = x3 / N["mass"] - design_f1(x[1], N) + d1
+    lumped = None
+    if true_plant:
+        # a true plant with its own mass, damping and friction (symbols) and the rod force f:
+        # the controller's s1 must see it only through the ESO's lumped disturbance d1_eff
+        Tm, TB, TA = (ca.SX.sym(f"true.{k}") for k in MODEL_ERROR_INPUTS)
+        force = ca.SX.sym("load_force")
+        shape = ca.tanh(x[1] / N["friction_velocity"])
+        x2_dot = (x3 - TB * x[1] - TA * shape + force) / Tm
+        d1_eff = x2_dot - (x3 / N["mass"] - design_f1(x[1], N))
+        lumped = (d1_eff, force / N["mass"] + (1 - Tm / N["mass"]) * x2_dot
+                  + ((N["viscous_damping"] - TB) * x[1]
+                     + (N["friction_amplitude"] - TA) * shape) / N["mass"])
     g_true = design_g(u, x[0], x[2], x[3], N)
     f2_true = design_f2(x[0], x[1], x3, N)
     x3_dot = g_true * u - f2_true + d2
@@ -369,7 +419,7 @@ def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
         return ca.jtimes(ca.substitute(e, d.inputs["u_applied"], u), deps, rates)
 
     e1, s1, s2 = T["e1"], T["s1"], T["s2"]
-    d1t = d1 - T["d1_hat"]
+    d1t = (d1 if lumped is None else lumped[0]) - T["d1_hat"]
     # reduced forms in the *symbolic* gains and mass, so they are also checked at random gains,
     # where every term (even one negligible at the claim's gains) changes the result
     reduced = [s1 - (Gs["c_e1"] + Gs["k1"]) * e1, s1_rate(e1, s1, s2, d1t, Gs, N["mass"])]
@@ -390,6 +440,10 @@ def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
     # opaque atoms (atan(K1 s1), the valve's roots, the RBF basis, ...), in the *symbolic* gains
     # and plant parameters, with exact rational arithmetic (identity.py); nothing sampled
     checked = ["e1'", "s1'"] + (["s2'"] if kind == "combined" else [])
+    if lumped is not None:  # the decomposition of d1_eff the claim's model-error inputs rest on
+        checked.append("d1_eff")
+        full.append(lumped[0])
+        reduced.append(lumped[1])
     proofs = [is_identically_zero(a - b) for a, b in zip(full, reduced)]
     proven = [n for n, pr in zip(checked, proofs) if pr]
     # the sampled comparison stays as an independent guard (of the proof machinery itself)
@@ -407,6 +461,9 @@ def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
         )
         vals = _sample_physical(rng, d, P, gains)
         vals.update({"d1_true": rng.uniform(-60, 60), "d2_true": rng.uniform(-1e6, 1e6)})
+        if lumped is not None:
+            vals.update({"load_force": rng.uniform(-1e5, 1e5)})
+            vals.update({f"true.{k}": P[k] * rng.uniform(0.5, 1.5) for k in MODEL_ERROR_INPUTS})
         a = _evaluate(full, vals)
         b = _evaluate(reduced, vals)
         for fa, fb in zip(a, b):
@@ -418,6 +475,21 @@ def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
             kind,
             f"error dynamics that match the controller (largest relative mismatch {worst:.3g})",
         )
+    assumptions = ("the plant is the design model with the nominal parameters (x2' = x3/m - "
+                   "f1 + d1, x3' = g(u, x) u - f2 + d2, d1 and d2 the lumped disturbances); "
+                   "the valve input is the unsaturated law"
+                   + ("; in s2' the lumped input w is by definition (f2_hat - f2) - (g_hat - "
+                      "g) u + d2 + (d_e2 - d alpha/d x2) d1~" if kind == "combined" else ""))
+    if lumped is not None:
+        assumptions = (
+            "the true plant's velocity equation is x2' = (A p_L - B_t x2 - A_ft tanh(x2/v_f) + "
+            "f)/m_t with the true mass, damping and friction amplitude as symbols (area and v_f "
+            "the nominal ones), any pressure equation; the ESO estimates d1_eff = x2' - (x3/m - "
+            "f1(x2)) with the nominal m, f1, and d1_eff = f/m + (1 - m_t/m) x2' + ((B - B_t) x2 "
+            "+ (A_f - A_ft) tanh(x2/v_f))/m (proven); the claim's inputs are its ESO-filtered "
+            "parts, d1~ = G d1_eff with G = 1 - w^3/(s + w)^3 linear and the true parameters "
+            "constant in time (d1_tilde = G f/m, acc_f = G x2', vel_f = G x2, fric_f = G "
+            "tanh(x2/v_f)); the valve input is the unsaturated law")
     return {
         "checked": checked,
         "proven": proven,
@@ -426,11 +498,7 @@ def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind) -> dict:
                    "differentiation derives from the controller's own expressions is identically "
                    "zero as a rational function of opaque atoms, in symbolic gains and plant "
                    "parameters, exact rational arithmetic (ehopt/verify/identity.py)"),
-        "assumptions": ("the plant is the design model with the nominal parameters (x2' = x3/m - "
-                        "f1 + d1, x3' = g(u, x) u - f2 + d2, d1 and d2 the lumped disturbances); "
-                        "the valve input is the unsaturated law"
-                        + ("; in s2' the lumped input w is by definition (f2_hat - f2) - (g_hat - "
-                           "g) u + d2 + (d_e2 - d alpha/d x2) d1~" if kind == "combined" else "")),
+        "assumptions": assumptions,
         "sampled_guard": {"points": 2 * _CHECK_POINTS, "random_gains": True,
                           "max_relative_mismatch": worst},
     }
