@@ -200,7 +200,9 @@ def test_cli_tune_lmi_writes_gains_usable_by_simulate_and_claims(tmp_path, capsy
     data = json.loads(capsys.readouterr().out)
     assert code == 0, data["outer_iterations"]
     assert {p.name for p in out.iterdir() if not p.name.startswith(".")} == {
-        "gains.toml", "tuning.json", "tuning.png"}
+        "gains.toml", "tuning.json", "tuning.png", "claims"}
+    assert main(["verify", str(out / "claims")]) == 0  # the claims behind the bound re-prove
+    capsys.readouterr()
     sc = data["scenarios"]["high-speed"]
     for k in ("before", "after"):
         assert {"max_abs_error_m", "activity", "max_abs_u"} <= set(sc[k])

@@ -377,13 +377,11 @@ def certify(problem, gains: Record, evals, noise=None, *, box=None, e3_max=None,
                 else []
             sig += [signal_maxima(pl, r, gains.omega_e) for pl, r in extra[i]
                     if r.status == "ok"]
-            failed = sum(r.status != "ok" for _, r in extra[i])
+            failed = [(pl, r) for pl, r in extra[i] if r.status != "ok"]
             n_plants = len(sig)
             e3 = max([e3] + [s["e3"] for s in sig])
             parts = [f"the nominal run and {n_plants - 1} run(s) of plants in the box "
                      "(its extreme plants and the caller's runs)"]
-            if failed:
-                parts.append(f"{failed} extreme run(s) failed and are not counted")
             if e3_max is not None:
                 parts.append("the caller's max |e3| over its working set (worst plants found)")
             source = ("1.5 x max |e3| over " + ", ".join(parts)
@@ -397,6 +395,17 @@ def certify(problem, gains: Record, evals, noise=None, *, box=None, e3_max=None,
         E = E3_FACTOR * e3
         data = step1_claim(problem.controller, gains, nominal, D, E,
                            name=f"tune-step1-{scen.name}", model=model)
+        if box is not None and failed:
+            # a plant of the box whose run failed (a pressure out of range, a state not finite):
+            # its e3 and signals are unbounded, so no input bound covers it and no claim is tried
+            pl, r = failed[0]
+            out.append(CertifiedBound(
+                scenario=scen.name, status="simulation failed", bound_m=None,
+                d1_tilde_bound=D, e3_bound=E, e3_source=f"{len(failed)} plant(s) of the box "
+                f"failed in simulation, e.g. {changed(pl, nominal)}: {r.message}",
+                wall_s=time.perf_counter() - start, claim=data, box=box, model_inputs=model,
+                signal_source=sig_source, plants_simulated=n_plants))
+            continue
         res = verify_claim(claim_from_dict(data, name=data["claim"]["name"]), "sound")
         b = e1_bound(res) if res.status == "certified" else None
         if b is not None and noise is not None:
@@ -407,6 +416,13 @@ def certify(problem, gains: Record, evals, noise=None, *, box=None, e3_max=None,
             wall_s=time.perf_counter() - start, claim=data, box=box, model_inputs=model,
             signal_source=sig_source, plants_simulated=n_plants, result=res))
     return out
+
+
+def changed(plant: PlantParams, nominal: PlantParams) -> str:
+    """``field = value`` of the fields where ``plant`` differs from ``nominal``."""
+    diff = [f"{k} = {getattr(plant, k):.6g}" for k in PlantParams.names()
+            if getattr(plant, k) != getattr(nominal, k)]
+    return ", ".join(diff) or "the nominal plant"
 
 
 def write_claims(folder, bounds: list[CertifiedBound]) -> list[Path]:

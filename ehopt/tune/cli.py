@@ -118,8 +118,10 @@ def _summary(outcome) -> None:
 
 
 def write_outputs(out: Path, outcome, data: dict) -> None:
-    """tuning.json and tuning.png always, gains.toml only when feasible; one result set."""
+    """tuning.json and tuning.png always, gains.toml only when feasible, the step-1 claims and
+    their certificates in claims/ (``ehopt verify DIR/claims``); one result set."""
     from ..plotting import save_figure
+    from .certify import write_claims
     from .plot import plot_iterations
 
     with ResultFolder(out, "tune") as tmp:
@@ -127,3 +129,5 @@ def write_outputs(out: Path, outcome, data: dict) -> None:
         save_figure(plot_iterations(outcome), tmp / "tuning.png")
         if outcome.feasible:
             outcome.gains.to_toml(tmp / "gains.toml")
+        if outcome.certified_after:  # the claims behind certified_bound_m, re-provable
+            write_claims(tmp / "claims", outcome.certified_after)
