@@ -2,7 +2,7 @@
 
 Usage::
 
-    python studies/box_certificate.py OUTDIR [--gains FILE] [--short]
+    python studies/box_certificate.py OUTDIR|--out OUTDIR [--gains FILE] [--short]
 
 For ``rbfsmeso-corrected`` on the rig preset (both scenarios, the whole horizon), the step-1
 claim of :mod:`ehopt.tune.certify` is proved for the one nominal plant and for boxes of growing
@@ -48,11 +48,14 @@ def boxes(plant, short: bool) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("outdir", type=Path)
+    ap.add_argument("outdir", type=Path, nargs="?", help="output folder")
+    ap.add_argument("--out", type=Path, help="output folder (same as OUTDIR)")
     ap.add_argument("--gains", type=Path, default=START)
     ap.add_argument("--short", action="store_true")
     args = ap.parse_args(argv)
-    out = check_output_dir(args.outdir, "OUTDIR")
+    if (args.out or args.outdir) is None:
+        ap.error("an output folder (OUTDIR or --out) is required")
+    out = check_output_dir(args.out or args.outdir, "OUTDIR")
     ctrl = get_controller(CTRL)
     gains = ctrl.gains_type.from_toml(args.gains, defaults=ctrl.default_gains())
     params = load_params("rig")

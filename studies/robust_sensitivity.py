@@ -2,7 +2,7 @@
 
 Usage::
 
-    python studies/robust_sensitivity.py OUTDIR [--short] [--nominal-gains FILE]
+    python studies/robust_sensitivity.py OUTDIR|--out OUTDIR [--short] [--nominal-gains FILE]
                                          [--robust-gains FILE] [--trajectories R] [--seed K]
 
 For ``rbfsmeso-corrected`` on the rig preset, both scenarios, 20 s, through the batched Monte
