@@ -191,6 +191,24 @@ def test_report_builds_from_the_written_claims(tmp_path, boxed, capsys):
     assert (out / "certificates" / "tune-step1-high-speed.cert.json").exists()
 
 
+def test_a_failed_plant_gives_no_bound_and_no_claim_file(tmp_path, setup, boxed):
+    import dataclasses
+    from types import SimpleNamespace
+
+    pr, _, evals = setup
+    light = pr.plant.replace(mass=0.8 * M)
+    bad = SimpleNamespace(status="failed", message="pressure p1 fell below the return pressure")
+    (b,) = certify(pr, pr.start, evals, box=BOX, extremes=False, runs=[[(light, bad)]])
+    assert b.status == "simulation failed" and b.bound_m is None and b.result is None
+    assert "mass = 1600" in b.e3_source and "return pressure" in b.e3_source
+
+    failed = dataclasses.replace(boxed[0], status="simulation failed", bound_m=None, result=None,
+                                 e3_source="1 plant(s) of the box failed in simulation")
+    (note,) = write_claims(tmp_path, [failed])
+    assert note.name.endswith(".not-checked.txt") and "failed" in note.read_text()
+    assert not list(tmp_path.glob("*.toml"))
+
+
 def test_box_input_errors_and_box_from_spread():
     P = PlantParams()
     with pytest.raises(InputError, match="box.area"):

@@ -134,11 +134,13 @@ def predicted_bound(G: Record, D: float, E: float, mass: float, noise=None,
 
 
 def step1_claim(controller: str, G: Record, plant: PlantParams, D: float, E: float,
-                name: str = "tune-step1", model: dict | None = None) -> dict:
+                name: str = "tune-step1", model: dict | None = None,
+                box: dict | None = None) -> dict:
     """The step-1 claim (as TOML tables) for gains ``G`` and input bounds ``D``, ``E``.
 
     ``model`` (from :func:`box_inputs`) adds the model-error inputs of a parameter box: the
-    level is then computed for ``D + E/m`` plus their largest contribution.
+    level is then computed for ``D + E/m`` plus their largest contribution. ``box`` only names
+    the whole box in the description (its pressure-equation fields act through E alone).
     """
     D, E = _up(D), _up(E, 2)
     inputs = {"d1_tilde": [-D, D], "e3": [-E, E]}
@@ -147,9 +149,11 @@ def step1_claim(controller: str, G: Record, plant: PlantParams, D: float, E: flo
         inputs.update({k: [float(a), float(b)] for k, (a, b) in model.items()})
         extra = model_error_d1(model, plant)
     level = _level(G, D + extra, E, plant.mass)
-    box = "" if not model else " over a parameter box (" + ", ".join(
-        f"{k.removeprefix('true_')} in [{model[k][0]:.6g}, {model[k][1]:.6g}]"
-        for k in model if k.startswith("true_")) + ")"
+    fields = dict(box or {})
+    fields.update({k.removeprefix("true_"): model[k] for k in (model or {})
+                   if k.startswith("true_")})
+    box = "" if not fields else " over a parameter box (" + ", ".join(
+        f"{k} in [{a:.6g}, {b:.6g}]" for k, (a, b) in fields.items()) + ")"
     return {
         "claim": {
             "name": name,
@@ -377,6 +381,9 @@ def certify(problem, gains: Record, evals, noise=None, *, box=None, e3_max=None,
                 else []
             sig += [signal_maxima(pl, r, gains.omega_e) for pl, r in extra[i]
                     if r.status == "ok"]
+            if not sig:
+                raise InputError("evals", scen.name, "runs with their results (ScenarioEval."
+                                 "result) for the signal bounds of a box")
             failed = [(pl, r) for pl, r in extra[i] if r.status != "ok"]
             n_plants = len(sig)
             e3 = max([e3] + [s["e3"] for s in sig])
@@ -392,9 +399,12 @@ def certify(problem, gains: Record, evals, noise=None, *, box=None, e3_max=None,
                           f"the same {n_plants} run(s) (simulation); fric_f: 2 (proven)")
         if e3_max is not None:
             e3 = max(e3, float(e3_max[i]))
+            if box is None:
+                source = ("1.5 x max |e3| of the fine simulation and of the caller's working set "
+                          "of plants (assumption)")
         E = E3_FACTOR * e3
         data = step1_claim(problem.controller, gains, nominal, D, E,
-                           name=f"tune-step1-{scen.name}", model=model)
+                           name=f"tune-step1-{scen.name}", model=model, box=box)
         if box is not None and failed:
             # a plant of the box whose run failed (a pressure out of range, a state not finite):
             # its e3 and signals are unbounded, so no input bound covers it and no claim is tried
@@ -432,22 +442,27 @@ def write_claims(folder, bounds: list[CertifiedBound]) -> list[Path]:
     The certificate is the verifier's own (:meth:`VerificationResult.write_certificate`), for the
     claim as read back from its file (the same hash, checked). A bound not certified keeps its
     claim (``expect = "certified"``) and its undecided or refuted certificate: re-running the
-    folder then says so.
+    folder then says so. A bound whose claim was never checked (``simulation failed``) gets
+    ``NAME.not-checked.txt`` with the reason instead of a claim.
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     written = []
     for b in bounds:
+        if b.result is None:  # never checked (a plant of the box failed): no claim to re-prove
+            note = folder / f"{b.claim['claim']['name']}.not-checked.txt"
+            atomic_write_text(note, f"{b.scenario}: {b.status}: {b.e3_source}\n")
+            written.append(note)
+            continue
         path = folder / f"{b.claim['claim']['name']}.toml"
         atomic_write_text(path, "# Written by ehopt.tune.certify.write_claims: the step-1 claim "
                           "behind a certified bound.\n" + toml_dumps(b.claim))
         written.append(path)
-        if b.result is not None:
-            claim = load_claim(path)
-            if claim.hash != b.result.claim.hash:  # a TOML round trip that changed a number
-                raise RuntimeError(f"{path}: the written claim differs from the one proven")
-            res = dataclasses.replace(b.result, claim=claim)
-            written.append(res.write_certificate(certificate_path(path)))
+        claim = load_claim(path)
+        if claim.hash != b.result.claim.hash:  # a TOML round trip that changed a number
+            raise RuntimeError(f"{path}: the written claim differs from the one proven")
+        res = dataclasses.replace(b.result, claim=claim)
+        written.append(res.write_certificate(certificate_path(path)))
     return written
 
 
