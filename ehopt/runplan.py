@@ -104,6 +104,7 @@ def plan_run(
     dt_field: str = "--dt",
     duration_field: str = "--duration",
     note=None,
+    force_option: str | None = "--force",
 ) -> RunPlan:
     """Check a step and a duration against the rules above; return the plan.
 
@@ -121,6 +122,9 @@ def plan_run(
         Option names for the messages.
     note : callable, optional
         Receives the one-line memory note (default: printed on stderr).
+    force_option : str or None
+        The command's option that accepts a run above the budgets, named in the message (None:
+        the command has none).
 
     Raises
     ------
@@ -141,19 +145,19 @@ def plan_run(
     steps = math.ceil(duration / dt - 1e-9)
     plan = RunPlan(dt, duration, out_dt, steps, samples, samples * (1 + n_signals)
                    * _BYTES_PER_VALUE)
+    hint = f"; pass {force_option} to run it" if force_option else ""
     if not force:
         if steps > MAX_STEPS:
             raise InputError(
                 f"{duration_field}/{dt_field}",
                 f"{duration:g} s / {dt:g} s",
-                f"at most {MAX_STEPS:.0e} steps ({plan.describe()}); pass --force to run it",
+                f"at most {MAX_STEPS:.0e} steps ({plan.describe()}){hint}",
             )
         if plan.bytes_estimate > MAX_OUTPUT_BYTES:
             raise InputError(
                 duration_field,
                 duration,
-                f"outputs within {human_bytes(MAX_OUTPUT_BYTES)} ({plan.describe()}); "
-                "pass --force to run it",
+                f"outputs within {human_bytes(MAX_OUTPUT_BYTES)} ({plan.describe()}){hint}",
             )
     if plan.bytes_estimate > NOTE_BYTES:
         line = f"ehopt: note: estimated memory for the outputs: {plan.describe()}"

@@ -64,6 +64,9 @@ BAD = [
      "got '[plnat]', expected only the tables [nominal], [plant], [rig] (a misspelt table name? "
      "did you mean [plant]?)"),
     (["report", "--out", "{d}/out"], "--proofs: got 'proofs'"),
+    # tune and montecarlo compiled and ran (for ever) on these before issue 16
+    (["tune", "--bound", "1e-5", "--duration", "1e6"], "expected at most 1e+08 steps"),
+    (["montecarlo", "--spread", "0.2", "--duration", "1e6"], "expected at most 1e+08 steps"),
 ]
 
 # ... and their variants in this process through ehopt.cli.main (the same code after the
@@ -84,6 +87,16 @@ BAD_VARIANTS = [
      "plant.mas: got 3.0, expected no such key (did you mean 'mass'?)"),
     (["simulate", "--gains", "{d}/gians.toml"], "did you mean [gains]?"),
     (["verify", "{d}/none.toml"], "claims: got '{d}/none.toml'"),
+    (["tune", "--bound", "1e-5", "--duration", "1e4"], "expected outputs within 2 GB"),
+    (["tune", "--bound", "1e-5", "--params", "rig", "--duration", "1e-4"],
+     "--duration: got 0.0001, expected at least one controller sample (0.0005 s)"),
+    (["tune", "--bound", "1e-5", "--out", "{d}/a-file"], "--out: got '{d}/a-file'"),
+    (["tune", "--bound", "1e-5", "--scenario", "{d}/big-amplitude.toml"],
+     "scenario.amplitude: got 0.5"),
+    (["tune", "--bound", "1e-5", "--gains", "{d}/gians.toml"], "did you mean [gains]?"),
+    (["montecarlo", "--spread", "0.2", "--batch", "0"], "--batch: got 0"),
+    (["montecarlo", "--spread", "0.2", "--out", "{d}/a-file"], "--out: got '{d}/a-file'"),
+    (["montecarlo", "--spread", "0.2", "--params", "{d}/mas.toml"], "plant.mas: got 3.0"),
 ]
 
 
@@ -145,6 +158,9 @@ def test_version():
         ("reproduce", ["(default: results)"]),
         ("verify", ["(default: sound)", "default: the claim's own budget"]),
         ("report", ["(default: results)", "(default: proofs)"]),
+        ("tune", ["(default: activity)", "(default: lmi)",
+                  "(default: 30)", "(default: the scenario's own)", "(default: k1,c_e1,mu,"]),
+        ("montecarlo", ["(default: high-speed)", "(default: 200)", "(default 64;"]),
     ],
 )
 def test_help_shows_description_defaults_example_and_exit_codes(capsys, command, defaults):

@@ -87,11 +87,17 @@ def _spec(args):
     layout = controller.layout.to_dict() if hasattr(controller, "layout") else None
     params = load_params(args.params)
     nominal = params.plant if args.params is not None else PlantParams()
-    return MonteCarloSpec(
+    spec = MonteCarloSpec(
         controller=controller.name, gains=gains, scenario=load_scenario(args.scenario),
         nominal=nominal, spreads=spreads, n=args.n, seed=args.seed, layout=layout,
         dt=args.dt, duration=args.duration, batch=args.batch, rig=params.rig,
     )
+    from ..runplan import plan_run
+
+    # each run within the simulators' step budget (figures only are kept: no output memory)
+    plan_run(dt=args.dt or controller.recommended_dt,
+             duration=args.duration or spec.scenario.duration, n_signals=0, force_option=None)
+    return spec
 
 
 def cmd_montecarlo(args) -> int:

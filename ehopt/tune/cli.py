@@ -21,11 +21,24 @@ EXIT_INFEASIBLE = 1
 
 
 def add_parser(sub) -> None:
+    from ..cli_help import add_subcommand
     from ..controllers import controller_names
     from ..scenarios import scenario_names
-    from .formulation import METHODS, OBJECTIVES
+    from .formulation import DEFAULT_VARY, METHODS, OBJECTIVES
 
-    p = sub.add_parser("tune", help="optimise controller gains under bounded-error constraints")
+    p = add_subcommand(
+        sub,
+        "tune",
+        "optimise controller gains under bounded-error constraints (simulated and certified "
+        "max |e1| <= E_MAX)",
+        example="ehopt tune --bound 6e-3 --params rig --gains studies/rig_start_gains.toml "
+                "--out tuned",
+        exit_codes={0: "tuned: gains.toml, tuning.json and tuning.png written (with --out)",
+                    EXIT_INFEASIBLE: "infeasible: no gain set met every constraint; the binding "
+                    "one is named on stderr, tuning.json and tuning.png written, no gains.toml "
+                    "(a previous run's is removed)"},
+        details="Constraints, solvers and the fields of tuning.json: docs/tuning.md.",
+    )
     p.add_argument("--controller", default="rbfsmeso-corrected",
                    help=" | ".join(controller_names()))
     p.add_argument("--scenario", action="append", metavar="NAME",
@@ -34,7 +47,10 @@ def add_parser(sub) -> None:
                    help="bound on the simulated and the certified max |e1| [m]")
     p.add_argument("--objective", default="activity", help=" | ".join(OBJECTIVES))
     p.add_argument("--method", default="lmi", help=" | ".join(METHODS))
-    p.add_argument("--vary", metavar="LIST", help="gains to tune, e.g. k1,c_e1=1:50,omega_e")
+    p.add_argument("--vary", metavar="LIST",
+                   help="gains to tune with optional lo:hi bounds, e.g. k1,c_e1=1:50,omega_e "
+                        f"(default: {','.join(DEFAULT_VARY)}, those the law has; bounds "
+                        "start/100:100 start)")
     p.add_argument("--params", metavar="FILE|rig",
                    help="plant (and rig) parameters: TOML with [plant] and [rig], or the "
                         "preset rig")
@@ -42,8 +58,10 @@ def add_parser(sub) -> None:
     p.add_argument("--valve-bandwidth", type=float, metavar="HZ",
                    help="servo-valve bandwidth [Hz]: loop crossover <= half of it "
                         "(default: the rig's valve; none for an ideal valve)")
-    p.add_argument("--duration", type=float, metavar="S", help="simulated time per scenario [s]")
-    p.add_argument("--max-iter", type=int, default=None, metavar="N", help="solver iterations")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="simulated time per scenario [s] (default: the scenario's own)")
+    p.add_argument("--max-iter", type=int, default=None, metavar="N",
+                   help="solver iterations per solve (default: 30)")
     p.add_argument("--out", type=Path, metavar="DIR", help="write gains.toml, tuning.json, PNG")
     p.add_argument("--json", action="store_true", help="print tuning.json's content")
     p.set_defaults(func=run_command)
@@ -66,11 +84,29 @@ def _problem(args):
     controller, start = _controller_and_gains(args.controller, args.gains)
     params = load_params(args.params)
     wv = None if args.valve_bandwidth is None else 2 * math.pi * args.valve_bandwidth
-    return TuningProblem.create(
+    problem = TuningProblem.create(
         controller.name, scenarios=tuple(args.scenario or ("low-speed", "high-speed")),
         bound=args.bound, objective=args.objective, vary=args.vary, start=start,
         plant=params.plant, rig=params.rig, valve_bandwidth=wv, duration=args.duration,
     )
+    _check_budget(problem)
+    return problem
+
+
+def _check_budget(problem) -> None:
+    """Every fine-grid run within the simulators' step and memory budgets, and at least one
+    controller sample long (checked before anything is compiled)."""
+    from ..runplan import check_scenario_fits, plan_run
+
+    step = max(problem.dt, problem.rig.control_period(problem.dt))
+    for sc in problem.scenarios:
+        check_scenario_fits(problem.plant, sc)
+        duration = problem.duration or sc.duration
+        if duration < step:
+            raise InputError("--duration", duration,
+                             f"at least one controller sample ({step:g} s)")
+        plan_run(dt=problem.dt, duration=duration, n_signals=80, dt_field="dt",
+                 force_option=None)
 
 
 def run_command(args) -> int:
