@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from ehopt.controllers import CorrectedGains
 from ehopt.errors import InputError
 from ehopt.rig import RigParams
 from ehopt.tune import TuningProblem
-from ehopt.tune.certify import ESO_POSITION_NOISE_L1, predicted_bound, s1_radius
+from ehopt.tune.certify import predicted_bound, s1_radius
 from ehopt.tune.formulation import parse_vary
 from ehopt.tune.linear import OperatingPoint, build_linear_model, crossover, loop_gain
 from ehopt.tune.nlp import _s1_radius
@@ -55,10 +56,7 @@ def test_problem_rejects_bad_requests():
 
 
 # -- certified-bound formulas ------------------------------------------------------------------
-def test_eso_noise_l1_norm_against_quadrature():
-    t = np.linspace(0, 60, 600_001)
-    h = np.exp(-t) * (1 - 2 * t + t**2 / 2)
-    assert ESO_POSITION_NOISE_L1 == pytest.approx(np.trapezoid(np.abs(h), t), rel=1e-6)
+# ESO noise L1 norms: from the ESO's own matrices in tests/test_tune_answers.py
 
 
 def test_s1_radius_newton_matches_bisection():
@@ -192,12 +190,30 @@ def test_cli_out_is_checked_before_computing(tmp_path, capsys):
     assert "--out" in capsys.readouterr().err
 
 
-def test_cli_tune_lmi_writes_gains_usable_by_simulate_and_claims(tmp_path, capsys):
-    out = tmp_path / "t"
-    code = main(["tune", "--bound", "3e-5", "--method", "lmi", "--duration", "1",
-                 "--scenario", "high-speed", "--vary", "k1,c_e1,mu", "--max-iter", "3",
-                 "--out", str(out), "--json"])
-    data = json.loads(capsys.readouterr().out)
+RIG_START = Path(__file__).resolve().parents[1] / "studies" / "rig_start_gains.toml"
+RIG_BOUND = 6e-3
+
+
+@pytest.fixture(scope="module")
+def rig_tuned(tmp_path_factory):
+    """``ehopt tune --params rig`` from the study's start gains, 1 s of high-speed (~10 s)."""
+    import contextlib
+    import io
+
+    out = tmp_path_factory.mktemp("tune") / "t"
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        code = main(["tune", "--bound", str(RIG_BOUND), "--method", "lmi", "--params", "rig",
+                     "--gains", str(RIG_START), "--duration", "1", "--scenario", "high-speed",
+                     "--out", str(out), "--json"])
+    return code, json.loads(buf.getvalue()), out
+
+
+def test_cli_tune_lmi_writes_gains_usable_by_simulate_and_claims(rig_tuned, capsys):
+    """On the rig preset the start gains miss the certified bound (12 mm > 6 mm): a solver that
+    returns them is infeasible here; the tuned gains must cut the activity, every varied gain
+    must reach simulate --gains, and its full-horizon re-simulation must equal "after"."""
+    code, data, out = rig_tuned
     assert code == 0, data["outer_iterations"]
     assert {p.name for p in out.iterdir() if not p.name.startswith(".")} == {
         "gains.toml", "tuning.json", "tuning.png", "claims"}
@@ -206,50 +222,118 @@ def test_cli_tune_lmi_writes_gains_usable_by_simulate_and_claims(tmp_path, capsy
     sc = data["scenarios"]["high-speed"]
     for k in ("before", "after"):
         assert {"max_abs_error_m", "activity", "max_abs_u"} <= set(sc[k])
-    assert data["certified_bound_m"] <= 3e-5
-    assert sc["after"]["max_abs_error_m"] <= 3e-5
-    # the gains file: simulate --gains reads it, and a claim with its [gains] table certifies
+    assert sc["before"]["certified_bound_m"] > RIG_BOUND  # the start is not a solution
+    assert sc["after"]["activity"] < 0.5 * sc["before"]["activity"]
+    # simulated <= certified <= bound (the certified bound is an ultimate bound on |e1|)
+    assert sc["after"]["max_abs_error_m"] <= sc["after"]["certified_bound_m"] <= RIG_BOUND
+    assert data["certified_bound_m"] == sc["after"]["certified_bound_m"]
+    changed = [n for n in data["vary"] if data["gains"][n] != data["gains_before"][n]]
+    assert len(changed) >= 3, changed
+    # the gains file: simulate --gains reads every varied gain and re-simulates "after"
     assert main(["simulate", "--controller", CTRL, "--scenario", "high-speed", "--duration",
-                 "0.2", "--gains", str(out / "gains.toml"), "--json"]) == 0
+                 "1", "--params", "rig", "--gains", str(out / "gains.toml"), "--json"]) == 0
     sim = json.loads(capsys.readouterr().out)
-    assert sim["gains"]["k1"] == pytest.approx(data["gains"]["k1"])
+    for n in data["vary"]:
+        assert sim["gains"][n] == pytest.approx(data["gains"][n], rel=1e-12), n
+    assert sim["max_abs_error_m"] == pytest.approx(sc["after"]["max_abs_error_m"], rel=1e-9)
+    assert sim["rms_du_dt"] == pytest.approx(sc["after"]["activity"], rel=1e-9)
+    assert sim["max_abs_u"] == pytest.approx(sc["after"]["max_abs_u"], rel=1e-9)
+    # ... and a claim with its [gains] table certifies, at the bound tuning.json reports
     from ehopt.records import read_toml
+    from ehopt.tune.certify import step1_claim
     from ehopt.verify.check import verify_claim
     from ehopt.verify.claims import claim_from_dict
 
     claim = dict(sc["certificate"])
-    from ehopt.tune.certify import step1_claim
-
     G = CorrectedGains.from_dict(read_toml(out / "gains.toml")["gains"])
     table = step1_claim(CTRL, G, PlantParams(), claim["d1_tilde_bound"], claim["e3_bound"])
     table["gains"] = read_toml(out / "gains.toml")["gains"]
     assert verify_claim(claim_from_dict(table), "sound").status == "certified"
-    assert predicted_bound(G, claim["d1_tilde_bound"], claim["e3_bound"], 2000.0) == \
-        pytest.approx(sc["after"]["certified_bound_m"], rel=1e-9)
+    from ehopt.rig import load_params
+
+    noise_peak = 3.0 * load_params("rig").rig.noise_position  # NoiseModel.peak_factor sigma_y
+    assert predicted_bound(G, claim["d1_tilde_bound"], claim["e3_bound"], 2000.0) \
+        + noise_peak == pytest.approx(sc["after"]["certified_bound_m"], rel=1e-9)
 
 
 def test_cli_infeasible_exits_1_without_gains(tmp_path, capsys):
+    from ehopt.outputs import ResultFolder
+
     out = tmp_path / "t"
+    with ResultFolder(out, "tune") as tmp:  # a previous (feasible) run's result set
+        for name in ("gains.toml", "tuning.json", "tuning.png"):
+            (tmp / name).write_text("old")
+    (out / "notes.txt").write_text("not of the set: kept")
     code = main(["tune", "--bound", "1e-9", "--method", "lmi", "--duration", "0.5",
                  "--scenario", "low-speed", "--vary", "k1", "--max-iter", "1", "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 1
     assert "binds" in err and "constraint" in err
-    assert not (out / "gains.toml").exists()
+    assert not (out / "gains.toml").exists()  # the previous run's gains are gone
     assert json.loads((out / "tuning.json").read_text())["feasible"] is False
+    assert (out / "tuning.png").read_bytes() != b"old" and (out / "notes.txt").exists()
 
 
-def test_nlp_runs_and_returns_bounded_gains():
+def _check_nlp_jacobian(F, J, x, p):
+    """The NLP's own Jacobian (the one IPOPT gets from the compiled library) against central
+    differences of its objective and constraints in every decision variable."""
+    f0, g0 = (np.asarray(v).ravel() for v in F(x, p))
+    jf, _, jg, _ = (np.asarray(v) for v in J(x, p, f0, g0))
+    for j in range(len(x)):
+        h = 1e-4  # in log-gains; smaller steps meet the simulation's round-off (1e-6: 0.5 %)
+        xp, xm = x.copy(), x.copy()
+        xp[j] += h
+        xm[j] -= h
+        (fp, gp), (fm, gm) = F(xp, p), F(xm, p)
+        dg = (np.asarray(gp) - np.asarray(gm)).ravel() / (2 * h)
+        df = float(fp - fm) / (2 * h)
+        assert df == pytest.approx(jf[0, j], rel=1e-4, abs=1e-9), j
+        scale = np.abs(jg[:, j]).max() + 1e-12
+        assert np.allclose(dg, jg[:, j], rtol=1e-3, atol=1e-5 * scale), j
+
+
+def test_nlp_runs_decreases_the_objective_and_its_jacobian_is_exact(monkeypatch):
+    import casadi as ca
+
+    from ehopt.tune import nlp
     from ehopt.tune.formulation import Evaluator
-    from ehopt.tune.nlp import solve_nlp
 
+    seen = {}
+    real_compile, real_nlpsol = nlp.compile_functions, ca.nlpsol
+
+    def compile_spy(functions, **kw):
+        seen["F"], seen["J"] = functions
+        return real_compile(functions, **kw)
+
+    def nlpsol_spy(*a, **kw):
+        solver = real_nlpsol(*a, **kw)
+
+        def call(**args):
+            seen["args"] = args
+            return solver(**args)
+        call.stats = solver.stats
+        return call
+    monkeypatch.setattr(nlp, "compile_functions", compile_spy)
+    monkeypatch.setattr(nlp.ca, "nlpsol", nlpsol_spy)
     pr = TuningProblem.create(CTRL, scenarios=("high-speed",), bound=2e-5, vary="k1,c_e1",
                               duration=0.3)
     ev = Evaluator(pr)
-    res = solve_nlp(pr, ev, ev(pr.start), width=0.02, count=1, max_iter=2, backend="vm")
+    res = nlp.solve_nlp(pr, ev, ev(pr.start), width=0.02, count=1, max_iter=2, backend="vm")
     assert res.stats["iterations"] <= 2 and res.stats["constraints"] > 0
     lo = np.array([d.lo for d in pr.vary])
     hi = np.array([d.hi for d in pr.vary])
     assert np.all(res.values >= lo * (1 - 1e-9)) and np.all(res.values <= hi * (1 + 1e-9))
     assert len(res.history) >= 1 and np.isfinite(res.history[0]["objective"])
-
+    # the (normalised) activity objective is 1 at the start and decreases
+    assert res.history[0]["objective"] == pytest.approx(1.0, rel=1e-9)
+    assert res.stats["objective"] < 0.99 * res.history[0]["objective"]
+    x0, p = np.asarray(seen["args"]["x0"], float), np.asarray(seen["args"]["p"], float)
+    _check_nlp_jacobian(seen["F"], seen["J"], x0, p)
+    x1 = np.concatenate([np.log(res.values), x0[len(res.values):]])
+    _check_nlp_jacobian(seen["F"], seen["J"], x1, p)
+    # ... and the check fails on a wrong Jacobian (the objective's row with its sign flipped)
+    ins = seen["J"].mx_in()
+    outs = seen["J"].call(ins)
+    wrong = ca.Function("jac_wrong", ins, [-outs[0], *outs[1:]])
+    with pytest.raises(AssertionError):
+        _check_nlp_jacobian(seen["F"], wrong, x0, p)
