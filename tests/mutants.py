@@ -76,6 +76,19 @@ def _quantiser_truncates():
     loop.quantise = fake
 
 
+def _kernel_drops_pressure_noise():
+    """The batched rig kernel gets no pressure noise (only the position noise)."""
+    from ehopt.robust import batch
+
+    real = batch._noise_block
+
+    def fake(rigs, n_samples, period):
+        out = real(rigs, n_samples, period)
+        out[:, 1:, :] = 0.0
+        return out
+    batch._noise_block = fake
+
+
 def _quantiles_are_median():
     """p95 = p99 = median."""
     import numpy as np
@@ -126,6 +139,8 @@ MUTANTS = {
         "tests/test_rig_answers.py::test_noise_channels_are_uncorrelated"]),
     "quantiser-truncates": (_quantiser_truncates, [
         "tests/test_rig_answers.py::test_quantisation_rounds_to_the_nearest_step"]),
+    "kernel-drops-pressure-noise": (_kernel_drops_pressure_noise, [
+        "tests/test_montecarlo_answers.py::test_batched_equals_single_for_the_pressure_laws"]),
     "quantiles-are-median": (_quantiles_are_median, [
         "tests/test_montecarlo_answers.py::test_quantiles_are_those_of_the_samples"]),
     "half-spread": (_half_spread, [
