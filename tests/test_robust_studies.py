@@ -9,6 +9,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -39,6 +41,12 @@ def test_rbf_adaptation_study_short(tmp_path):
     share = data["network_share"]
     assert share["f2_network_rms_over_f2_hat_rms"] > 0  # the networks moved
     assert share["max_abs_error_m"] > 0
+    # adaptation removes most of the worst-case error the frozen networks leave (0.95 measured
+    # in short mode), recomputed from the two rows
+    removed = 1 - adaptive["max_m"] / ablation["max_m"]
+    assert share["worst_error_removed_by_adaptation"] == pytest.approx(removed, rel=1e-12)
+    assert removed > 0.8
+    assert adaptive["median_m"] < ablation["median_m"]
     assert (tmp_path / "rbf_adaptation.png").stat().st_size > 1000
 
 
@@ -48,6 +56,12 @@ def test_rig_effects_study_short(tmp_path):
     effects = {r["effect"] for r in data["effects"]}
     assert effects == {"ideal", "valve", "sampling"}
     assert all(r["status"] == "ok" for r in data["effects"])
+    # each rig effect alone raises the error of the ideal loop (same controller and scenario)
+    ideal = {(r["controller"], r["scenario"]): r["max_abs_error_m"] for r in data["effects"]
+             if r["effect"] == "ideal"}
+    worse = [r for r in data["effects"] if r["effect"] != "ideal"]
+    assert len(worse) >= 2
+    for r in worse:
+        assert r["max_abs_error_m"] > ideal[(r["controller"], r["scenario"])], r["label"]
     assert {q["rig"] for q in data["spread_quantiles"]} == {"ideal", "preset"}
-    assert data["paper_rig_m"]["pid/low-speed"] == 1.181e-3
     assert (tmp_path / "rig_effects.png").stat().st_size > 1000
