@@ -17,7 +17,9 @@ import pytest
 
 from ehopt import PlantParams, Simulator, load_scenario
 from ehopt.cli import main
+from ehopt.closedloop import build_closed_loop
 from ehopt.controllers import PIDGains, get_controller
+from ehopt.controllers.rbf import RBFLayout
 from ehopt.records import read_toml
 from ehopt.reproduce import eso_metrics
 from ehopt.rig import load_params
@@ -31,10 +33,12 @@ RIG_SPREAD = {"valve_bandwidth": 0.3, "noise_pressure": 0.5, "spool_gain": 0.2, 
 
 # -- point 5: batched = single for the pressure-dependent laws, ideal and rig --------------------
 @pytest.mark.parametrize("name, on_rig", [
-    ("rbfsmeso-corrected", False),
+    # ideal: the default 27-node law at batch 32, the kernel studies/rbf_adaptation.py --short
+    # compiles too (the session's cache is shared with the subprocess studies)
+    ("rbfsmeso-adaptive", False),
     ("rbfsmeso-adaptive", True),
     pytest.param("rbfsmeso-corrected", True, marks=pytest.mark.slow),
-    pytest.param("rbfsmeso-adaptive", False, marks=pytest.mark.slow),
+    pytest.param("rbfsmeso-corrected", False, marks=pytest.mark.slow),
 ])
 def test_batched_equals_single_for_the_pressure_laws(name, on_rig):
     preset = load_params("rig")
@@ -45,13 +49,19 @@ def test_batched_equals_single_for_the_pressure_laws(name, on_rig):
     rigs = [spreads.sample_rig(rig, 4, i) for i in range(2)] if on_rig else None
     if on_rig:
         assert len({r.noise_pressure for r in rigs}) == 2 and rigs[0].seed != rigs[1].seed
-    gains = get_controller(name).default_gains()
+    # on the rig a 4-node network (2 x 1 x 2) instead of 27: the same law with 11 controller
+    # states, a smaller kernel to compile
+    ctrl = get_controller(name)
+    if on_rig:
+        ctrl = type(ctrl)(layout=RBFLayout(nodes_velocity=1, nodes_force=2, nodes_position=2))
+    gains = ctrl.default_gains()
     if on_rig:  # the defaults limit-cycle at 10 V on the rig, where ulps grow to 1e-6 in 0.3 s
         gains = gains.replace(**read_toml(ROOT / "studies" / "rig_start_gains.toml")["gains"])
     duration = 0.2  # rounding differences (vector math) grow: 1e-12 at 0.2 s on the rig
-    res = BatchSimulator(name, batch=8, rig=rig).run(plants, gains, HIGH, nominal=nom,
-                                                     duration=duration, rigs=rigs)
-    sim = Simulator(name, dt=1e-4, rig=rig)
+    res = BatchSimulator(build_closed_loop(ctrl), batch=8 if on_rig else 32, rig=rig).run(
+        plants, gains, HIGH, nominal=nom, duration=duration, rigs=rigs)
+    sim = Simulator(ctrl, dt=1e-4, rig=rig)
+    assert ("w_f2_4" in sim.loop.state_names) != on_rig
     assert res.status == ["ok"] * 2
     for i, plant in enumerate(plants):
         kw = {"rig": rigs[i]} if on_rig else {}
