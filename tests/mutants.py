@@ -89,6 +89,17 @@ def _kernel_drops_pressure_noise():
     batch._noise_block = fake
 
 
+def _worst_file_loses_noise_seed():
+    """The worst-case params files keep the preset's noise seed, not the sample's."""
+    from ehopt.robust import output
+
+    real = output.write_plant_file
+
+    def fake(path, plant, nominal, comment="", rig=None):
+        return real(path, plant, nominal, comment, None if rig is None else rig.replace(seed=0))
+    output.write_plant_file = fake
+
+
 def _quantiles_are_median():
     """p95 = p99 = median."""
     import numpy as np
@@ -141,6 +152,9 @@ MUTANTS = {
         "tests/test_rig_answers.py::test_quantisation_rounds_to_the_nearest_step"]),
     "kernel-drops-pressure-noise": (_kernel_drops_pressure_noise, [
         "tests/test_montecarlo_answers.py::test_batched_equals_single_for_the_pressure_laws"]),
+    "worst-file-loses-noise-seed": (_worst_file_loses_noise_seed, [
+        "tests/test_montecarlo_answers.py::"
+        "test_worst_case_file_reruns_the_rig_sample_with_its_noise_seed"]),
     "quantiles-are-median": (_quantiles_are_median, [
         "tests/test_montecarlo_answers.py::test_quantiles_are_those_of_the_samples"]),
     "half-spread": (_half_spread, [
