@@ -64,9 +64,6 @@ BAD = [
      "got '[plnat]', expected only the tables [nominal], [plant], [rig] (a misspelt table name? "
      "did you mean [plant]?)"),
     (["report", "--out", "{d}/out"], "--proofs: got 'proofs'"),
-    # tune and montecarlo compiled and ran (for ever) on these before issue 16
-    (["tune", "--bound", "1e-5", "--duration", "1e6"], "expected at most 1e+08 steps"),
-    (["montecarlo", "--spread", "0.2", "--duration", "1e6"], "expected at most 1e+08 steps"),
 ]
 
 # ... and their variants in this process through ehopt.cli.main (the same code after the
@@ -87,6 +84,9 @@ BAD_VARIANTS = [
      "plant.mas: got 3.0, expected no such key (did you mean 'mass'?)"),
     (["simulate", "--gains", "{d}/gians.toml"], "did you mean [gains]?"),
     (["verify", "{d}/none.toml"], "claims: got '{d}/none.toml'"),
+    # tune and montecarlo compiled and ran (for ever) on these before issue 16
+    (["tune", "--bound", "1e-5", "--duration", "1e6"], "expected at most 1e+08 steps"),
+    (["montecarlo", "--spread", "0.2", "--duration", "1e6"], "expected at most 1e+08 steps"),
     (["tune", "--bound", "1e-5", "--duration", "1e4"], "expected outputs within 2 GB"),
     (["tune", "--bound", "1e-5", "--params", "rig", "--duration", "1e-4"],
      "--duration: got 0.0001, expected at least one controller sample (0.0005 s)"),
