@@ -13,7 +13,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .cli_help import add_subcommand, normalise_argv
+from .cli_help import HelpFormatter, add_subcommand, names_help, normalise_argv
 from .errors import EhoptError, InputError
 from .outputs import ResultFolder, check_output_dir, dumps_json, provenance, write_json
 
@@ -25,7 +25,12 @@ class _UsageError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
-    """ArgumentParser whose errors are one line and exit with code 2 (no usage dump)."""
+    """ArgumentParser whose errors are one line and exit with code 2 (no usage dump), with the
+    house help format (defaults shown, :func:`~ehopt.cli_help.names_help` texts) by default."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):
         raise _UsageError(f"{self.prog}: {message}")
@@ -36,32 +41,17 @@ def _one_line(exc: BaseException) -> str:
 
 
 def _controller_and_gains(name: str, gains_file: str | None):
-    """The controller (with an RBF layout from the file's [rbf] table, if any) and its gains."""
-    from .controllers import get_controller
-    from .controllers.rbf import RBFLayout
-    from .records import read_toml, table_error
+    """:func:`ehopt.controllers.gainsfile.controller_and_gains` (imported when a command runs)."""
+    from .controllers.gainsfile import controller_and_gains
 
-    controller = get_controller(name)
-    if gains_file is None:
-        return controller, controller.default_gains()
-    data = read_toml(gains_file, field="--gains")
-    allowed = {"gains", "rbf"} if hasattr(controller, "layout") else {"gains"}
-    for key in data:
-        if key not in allowed:
-            raise table_error(gains_file, key, allowed)
-    if "rbf" in data:
-        controller = type(controller)(layout=RBFLayout.from_dict(data["rbf"]))
-    gains = controller.gains_type.from_dict(
-        data.get("gains", {}), defaults=controller.default_gains()
-    )
-    return controller, gains
+    return controller_and_gains(name, gains_file)
+
+
+_CONTROLLERS = ("ehopt.controllers", "controller_names")
+_SCENARIOS = ("ehopt.scenarios", "scenario_names")
 
 
 def _simulate_args(sub) -> None:
-    from .controllers import controller_names
-    from .integrators import method_names
-    from .scenarios import scenario_names
-
     p = add_subcommand(
         sub,
         "simulate",
@@ -76,9 +66,9 @@ def _simulate_args(sub) -> None:
     p.add_argument(
         "--scenario",
         default="low-speed",
-        help=f"{' | '.join(scenario_names())} or a scenario .toml file",
+        help=names_help(*_SCENARIOS, " or a scenario .toml file"),
     )
-    p.add_argument("--controller", default="pid", help=" | ".join(controller_names()))
+    p.add_argument("--controller", default="pid", help=names_help(*_CONTROLLERS))
     p.add_argument("--params", metavar="FILE|rig",
                    help="plant parameters and rig effects: TOML with [plant] and optional [rig] "
                    "and [nominal] (the controller's model, if it differs) tables, or the preset "
@@ -97,7 +87,7 @@ def _simulate_args(sub) -> None:
         help="integration step [s], <= --duration and >= 1e-9 (default: the controller's "
         "recommended step; for cvodes the largest step, 1e-3)",
     )
-    p.add_argument("--method", default="rk4", help=" | ".join(method_names()))
+    p.add_argument("--method", default="rk4", help=names_help("ehopt.integrators", "method_names"))
     p.add_argument("--out", metavar="DIR", type=Path,
                    help="write trajectory (.npz, .csv), plot(s) and summary (.json) here")
     p.add_argument("--json", action="store_true", help="print one JSON object with the results")
@@ -196,9 +186,6 @@ def _length(metres: float) -> str:
 
 
 def _derive_args(sub) -> None:
-    from .controllers import controller_names
-    from .derive import FORMATS
-
     p = add_subcommand(
         sub,
         "derive",
@@ -206,8 +193,8 @@ def _derive_args(sub) -> None:
         example="ehopt derive --controller rbfsmeso-corrected --format latex --out derivation",
         exit_codes={0: "printed or written", 1: "the derivation failed"},
     )
-    p.add_argument("--controller", default="rbfsmeso", help=" | ".join(controller_names()))
-    p.add_argument("--format", default="text", help=" | ".join(FORMATS))
+    p.add_argument("--controller", default="rbfsmeso", help=names_help(*_CONTROLLERS))
+    p.add_argument("--format", default="text", help=names_help("ehopt.derive", "FORMATS"))
     p.add_argument("--out", metavar="DIR", type=Path, help="write files instead of printing")
     p.set_defaults(func=_cmd_derive)
 
@@ -452,25 +439,26 @@ def _tune_args(sub) -> None:
 
 
 class _VersionAction(argparse.Action):
-    """``--version``: ehopt's version with CasADi's and Python's (imported only when asked)."""
+    """``--version``: ehopt's version with CasADi's and Python's."""
 
     def __init__(self, option_strings, dest, **kwargs):
         super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
 
     def __call__(self, parser, namespace, values, option_string=None):
         import platform
-
-        import casadi
+        from importlib.metadata import version
 
         from . import __version__
 
-        print(f"ehopt {__version__} (CasADi {casadi.__version__}, Python "
+        # CasADi's version from its metadata: importing it would take longer than the rest
+        print(f"ehopt {__version__} (CasADi {version('casadi')}, Python "
               f"{platform.python_version()})")
         parser.exit(0)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .cli_help import COMMON_EXIT_CODES, HelpFormatter
+    """The whole command line; imports no subcommand's machinery (CasADi, SciPy, cvxpy)."""
+    from .cli_help import COMMON_EXIT_CODES
 
     parser = _Parser(
         prog="ehopt",

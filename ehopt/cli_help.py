@@ -9,12 +9,15 @@ example, its defaults in the option help (``(default: rk4)``) and its exit codes
 
 :data:`COMMON_EXIT_CODES` (2 bad input, 130 interrupted) are appended to every list.
 :func:`normalise_argv` lets negative numbers follow an option (``--dt -1e-4``), as
-``--dt=-1e-4`` does.
+``--dt=-1e-4`` does. :func:`names_help` gives an option the names of a registry
+(``pid | rbfsmeso | ...``) without importing it until help is shown: building the parser must
+not import CasADi, so that ``ehopt --version`` and ``ehopt verify`` start fast.
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import textwrap
 
 __all__ = [
@@ -22,6 +25,7 @@ __all__ = [
     "HelpFormatter",
     "add_subcommand",
     "exit_code_text",
+    "names_help",
     "normalise_argv",
 ]
 
@@ -36,7 +40,7 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
     """Keeps the epilog's layout and appends ``(default: X)`` to options that have one."""
 
     def _get_help_string(self, action):
-        text = action.help or ""
+        text = str(action.help) if action.help else ""  # a names_help is built here
         default = action.default
         if (
             "%(default)" not in text
@@ -46,6 +50,41 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         ):
             text += " (default: %(default)s)"
         return text
+
+
+class _LazyHelp:
+    """Help text built when shown (argparse only calls ``bool``, ``strip`` and our formatter)."""
+
+    def __init__(self, build):
+        self._build = build
+
+    def __str__(self) -> str:
+        return self._build()
+
+    def strip(self) -> str:
+        return str(self).strip()
+
+
+def names_help(module: str, attribute: str, suffix: str = "") -> _LazyHelp:
+    """Help ``a | b | c`` + ``suffix`` from ``module.attribute``, imported only for ``--help``.
+
+    Parameters
+    ----------
+    module : str
+        Absolute module name, e.g. ``"ehopt.controllers"``.
+    attribute : str
+        A function of that module returning the names (``"controller_names"``) or a sequence
+        of them (``"FORMATS"``).
+    suffix : str
+        Text after the names (``" or a scenario .toml file"``).
+    """
+
+    def build() -> str:
+        names = getattr(importlib.import_module(module), attribute)
+        names = names() if callable(names) else names
+        return " | ".join(names) + suffix
+
+    return _LazyHelp(build)
 
 
 def exit_code_text(codes: dict[int, str]) -> str:

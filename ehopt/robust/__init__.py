@@ -4,9 +4,15 @@
 * :mod:`~ehopt.robust.kernel`, :mod:`~ehopt.robust.ccode`: the batched, vectorised C kernel;
 * :mod:`~ehopt.robust.batch`: :class:`BatchSimulator`, many plants per compiled call;
 * :mod:`~ehopt.robust.montecarlo`: sampling, workers (processes or Dask), quantiles and outputs.
+
+Names are imported on first use (:mod:`ehopt.lazy`).
 """
 
-from .batch import METRICS, BatchResult, BatchSimulator
-from .spreads import Spread, SpreadSet
+from ..lazy import exports
 
 __all__ = ["BatchSimulator", "BatchResult", "METRICS", "Spread", "SpreadSet"]
+
+__getattr__, __dir__ = exports(__name__, {
+    "BatchSimulator": ".batch", "BatchResult": ".batch", "METRICS": ".batch",
+    "Spread": ".spreads", "SpreadSet": ".spreads",
+})

@@ -13,9 +13,7 @@ __all__ = ["montecarlo_args", "cmd_montecarlo"]
 
 
 def montecarlo_args(sub) -> None:
-    from ..cli_help import add_subcommand
-    from ..controllers import controller_names
-    from ..scenarios import scenario_names
+    from ..cli_help import add_subcommand, names_help
 
     p = add_subcommand(
         sub,
@@ -28,9 +26,10 @@ def montecarlo_args(sub) -> None:
         details="Fields of montecarlo.json and the spread-file format: docs/robust.md.",
     )
     p.add_argument("--scenario", default="high-speed",
-                   help=f"{' | '.join(scenario_names())} or a scenario .toml file")
+                   help=names_help("ehopt.scenarios", "scenario_names",
+                                   " or a scenario .toml file"))
     p.add_argument("--controller", default="rbfsmeso-corrected",
-                   help=" | ".join(controller_names()))
+                   help=names_help("ehopt.controllers", "controller_names"))
     p.add_argument("--n", type=int, default=200, metavar="N", help="number of sampled plants")
     p.add_argument("--spread", type=float, metavar="S",
                    help="relative spread S (uniform +-S) of bulk modulus, leakage, mass, damping, "
@@ -60,7 +59,7 @@ def montecarlo_args(sub) -> None:
 
 
 def _spec(args):
-    from ..cli import _controller_and_gains
+    from ..controllers.gainsfile import controller_and_gains as _controller_and_gains
     from ..params import PlantParams
     from ..rig import load_params
     from ..scenarios import load_scenario

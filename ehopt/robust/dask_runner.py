@@ -1,7 +1,8 @@
 """Run Monte Carlo jobs on a Dask distributed cluster (``ehopt montecarlo --scheduler ADDRESS``).
 
-Optional dependency: ``pip install "ehopt[dask]"``. Each job is one
-:func:`ehopt.robust.montecarlo.run_job` call; workers build (or load from their compile cache) the
+Optional dependency: ``pip install "ehopt[dask]"``. Each job is one call of the job function
+the caller passes (:func:`ehopt.robust.montecarlo.run_job`: passed, not imported, so that this
+module stays below montecarlo.py); workers build (or load from their compile cache) the
 batched simulator once and reuse it for every job they get.
 """
 
@@ -27,11 +28,10 @@ def _client(scheduler):
                          f"the address of a running Dask scheduler ({exc})") from None
 
 
-def run_jobs_dask(scheduler, spec, jobs, on_result=None):
-    """Submit every job, collect results as they finish; returns ``(results, n_workers)``."""
+def run_jobs_dask(scheduler, run_job, spec, jobs, on_result=None):
+    """Submit ``run_job(spec, job)`` for every job, collect results as they finish; returns
+    ``(results, n_workers)``."""
     from distributed import as_completed
-
-    from .montecarlo import run_job
 
     client, owned = _client(scheduler)
     try:

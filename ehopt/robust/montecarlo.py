@@ -287,7 +287,7 @@ def run_montecarlo(spec: MonteCarloSpec, *, workers: int | None = None,
             done += len(r["indices"])
             bar.update(done)
 
-        results, n_workers = run_jobs_dask(scheduler, spec, jobs, on_result=tick)
+        results, n_workers = run_jobs_dask(scheduler, run_job, spec, jobs, on_result=tick)
     elif n_workers == 1 or len(jobs) == 1:
         n_workers = 1
         for job in jobs:

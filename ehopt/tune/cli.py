@@ -21,19 +21,19 @@ EXIT_INFEASIBLE = 1
 
 
 def add_parser(sub) -> None:
-    from ..controllers import controller_names
-    from ..scenarios import scenario_names
-    from .formulation import METHODS, OBJECTIVES
+    from ..cli_help import names_help  # names imported only for --help (no CasADi at start-up)
 
     p = sub.add_parser("tune", help="optimise controller gains under bounded-error constraints")
     p.add_argument("--controller", default="rbfsmeso-corrected",
-                   help=" | ".join(controller_names()))
+                   help=names_help("ehopt.controllers", "controller_names"))
     p.add_argument("--scenario", action="append", metavar="NAME",
-                   help=f"{' | '.join(scenario_names())} or FILE.toml (repeat; default: both)")
+                   help=names_help("ehopt.scenarios", "scenario_names",
+                                   " or FILE.toml (repeat; default: both)"))
     p.add_argument("--bound", type=float, required=True, metavar="E_MAX",
                    help="bound on the simulated and the certified max |e1| [m]")
-    p.add_argument("--objective", default="activity", help=" | ".join(OBJECTIVES))
-    p.add_argument("--method", default="lmi", help=" | ".join(METHODS))
+    p.add_argument("--objective", default="activity",
+                   help=names_help("ehopt.tune.formulation", "OBJECTIVES"))
+    p.add_argument("--method", default="lmi", help=names_help("ehopt.tune.formulation", "METHODS"))
     p.add_argument("--vary", metavar="LIST", help="gains to tune, e.g. k1,c_e1=1:50,omega_e")
     p.add_argument("--params", metavar="FILE|rig",
                    help="plant (and rig) parameters: TOML with [plant] and [rig], or the "
@@ -50,7 +50,7 @@ def add_parser(sub) -> None:
 
 
 def _problem(args):
-    from ..cli import _controller_and_gains
+    from ..controllers.gainsfile import controller_and_gains as _controller_and_gains
     from ..rig import load_params
     from .formulation import METHODS, TuningProblem
 

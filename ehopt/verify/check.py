@@ -22,6 +22,7 @@ from ..errors import InputError
 from ..outputs import dumps_json
 from ..records import atomic_write_text
 from .claims import Claim, Problem, load_claim
+from .sublevel import inside_box, interval_function  # noqa: F401 (interval_function: API)
 
 __all__ = [
     "LEVELS",
@@ -287,8 +288,6 @@ def verify_claim(
             "proven (only checked at sampled points), so no certificate")
     elif out.status == "certified":
         if problem.region is not None:
-            from .region import inside_box
-
             stats["region_inside_box"] = inside_box(problem, problem.region)
         stats["wall_s"] = time.perf_counter() - start
         result = VerificationResult(
@@ -307,22 +306,6 @@ def _evidence_only(problem) -> list[str]:
     """Equations of a controller system whose reduction is only sampled, not proven."""
     checks = getattr(problem.system, "checks", None) or {}
     return list(checks.get("error_dynamics", {}).get("evidence_only", []))
-
-
-_INTERVAL_CACHE: dict = {}
-
-
-def interval_function(fn: ca.Function):
-    """The :class:`~ehopt.verify.interval.IntervalFunction` of ``fn``, kept for reuse (a few)."""
-    from .interval import IntervalFunction
-
-    key = id(fn)
-    hit = _INTERVAL_CACHE.get(key)
-    if hit is None or hit[0] is not fn:
-        if len(_INTERVAL_CACHE) >= 16:
-            _INTERVAL_CACHE.pop(next(iter(_INTERVAL_CACHE)))
-        hit = _INTERVAL_CACHE[key] = (fn, IntervalFunction(fn))
-    return hit[1]
 
 
 def confirm_violation(problem: Problem, z) -> bool:

@@ -25,7 +25,8 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError
-from .check import confirm_violation, interval_function, verify_claim
+from .check import confirm_violation, verify_claim
+from .sublevel import inside_box, interval_function
 
 __all__ = ["RegionResult", "maximize_region"]
 
@@ -77,48 +78,6 @@ class RegionResult:
                 "region_counterexample": self.counterexample, "region_probes": self.probes,
                 "region_inside_box": self.inside_box, "region_vacuous": self.vacuous,
                 "wall_s": self.wall_s, "message": self.message}
-
-
-def inside_box(problem, C: float, max_pieces: int = 20000) -> bool:
-    """Whether V > C is proven on every face of the box (over the states that vary).
-
-    Then the connected part of ``{V <= C}`` around the origin cannot reach the box's boundary,
-    and (with the neighbourhood ``{V <= level}``) a trajectory starting in it stays in it: a
-    certified region is then a region of attraction, not only a statement about the box.
-    """
-    F = interval_function(problem.region_sound_function())
-    p_lo, p_hi = problem.sound.p_lo[:, None], problem.sound.p_hi[:, None]
-    faces_lo, faces_hi = [], []
-    for i in range(problem.n_states):
-        if problem.hi[i] > problem.lo[i]:
-            for end in (problem.lo[i], problem.hi[i]):
-                lo, hi = problem.lo.copy(), problem.hi.copy()
-                lo[i] = hi[i] = end
-                faces_lo.append(lo)
-                faces_hi.append(hi)
-    if not faces_lo:
-        return False
-    lo, hi = np.array(faces_lo).T, np.array(faces_hi).T
-    scale = np.where(problem.hi > problem.lo, problem.hi - problem.lo, 1.0)[:, None]
-    done = 0
-    while lo.shape[1]:
-        (v_lo,), _ = F([lo, p_lo], [hi, p_hi])
-        open_ = ~(v_lo[0] > C)
-        lo, hi = lo[:, open_], hi[:, open_]
-        done += lo.shape[1]
-        if not lo.shape[1]:
-            return True
-        mid = 0.5 * (lo + hi)
-        if done > max_pieces or (problem.in_region(mid)).any():
-            return False
-        dim = np.argmax((hi - lo) / scale * (np.arange(len(scale)) < problem.n_states)[:, None],
-                        axis=0)
-        cols = np.arange(lo.shape[1])
-        lo2, hi1 = lo.copy(), hi.copy()
-        hi1[dim, cols] = mid[dim, cols]
-        lo2[dim, cols] = mid[dim, cols]
-        lo, hi = np.hstack([lo, lo2]), np.hstack([hi1, hi])
-    return True
 
 
 def _v_upper(problem, z: np.ndarray) -> float:
