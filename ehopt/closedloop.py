@@ -24,7 +24,7 @@ from .plant import STATE_NAMES, truth_rhs
 from .records import Record
 from .scenarios import Scenario, ScenarioSignals
 
-__all__ = ["ClosedLoop", "build_closed_loop", "BASE_OUTPUTS"]
+__all__ = ["ClosedLoop", "build_closed_loop", "BASE_OUTPUTS", "check_unique_names"]
 
 BASE_OUTPUTS = ("x1d", "error", "u", "u_command", "load", "load_pressure")
 """Signals every closed loop records: reference [m], error y - x1d [m], applied and commanded valve
@@ -118,6 +118,15 @@ def pack_parameters(
     return np.concatenate([r.to_vector() for r in (plant, nominal, gains, scenario, *extra)])
 
 
+def check_unique_names(controller: str, state_names: tuple, output_names: tuple) -> None:
+    """States and outputs are the columns of one table (CSV, npz): every name once."""
+    names = ("t", *state_names, *output_names)
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ValueError(f"controller {controller!r}: signal names {twice} appear twice among "
+                         "t, the states and the outputs")
+
+
 def build_closed_loop(controller: str | Controller) -> ClosedLoop:
     """Assemble the closed loop of the truth plant with a controller.
 
@@ -176,10 +185,11 @@ def build_closed_loop(controller: str | Controller) -> ClosedLoop:
         if key in named:
             raise ValueError(f"controller output {key!r} clashes with a base output")
         named[key] = ca.substitute(ca.substitute(expr, u_applied, u_sat), x_dot_true, plant_dot)
+    state_names = STATE_NAMES + tuple(law.state_names)
+    check_unique_names(ctrl.name, state_names, tuple(named))
     y_split = ca.vertcat(*named.values())
     xdot = ca.substitute(xdot_split, s_sym, s_expr)
     y = ca.substitute(y_split, s_sym, s_expr)
-    state_names = STATE_NAMES + tuple(law.state_names)
     rhs = ca.Function("rhs", [x, t, p], [xdot], ["x", "t", "p"], ["xdot"])
     outputs = ca.Function("outputs", [x, t, p], [y], ["x", "t", "p"], ["y"])
     # only the signals the dynamics use (the PID needs x1d and its first derivative only)

@@ -322,7 +322,7 @@ class _RBFSMESOBase(Controller):
                 bs.alpha, meas, eso.state, eso.state_dot, x2_dot_true, x1_rate=ctx.x[1]
             ),
             "dalpha_dx2": bs.alpha_gradient["x2"],
-            "d1_hat": eso.d1_hat,
+            # d1_hat is not an output: it is the ESO state d1_hat, recorded as a state
             "d1": d1_true,
             "eso_error_N": N["mass"] * (eso.d1_hat - d1_true),
             "disturbance_N": N["mass"] * d1_true,

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..closedloop import BASE_OUTPUTS, pack_parameters, rest_state
+from ..closedloop import BASE_OUTPUTS, check_unique_names, pack_parameters, rest_state
 from ..controllers.base import ControlContext, ControlLaw, Controller, get_controller
 from ..params import PlantParams
 from ..plant import STATE_NAMES, truth_rhs
@@ -199,7 +199,11 @@ def build_sampled_loop(
             raise ValueError(f"controller output {key!r} clashes with a base output")
         expr = ca.substitute(expr, ca.vertcat(u_applied, x_dot), ca.vertcat(held[0], true_dot))
         named[key] = ca.substitute(expr, xm, xp[:4])
-    named["spool"] = xp[4] if valve_order else held[0]
+    if not valve_order:  # the spool follows the held command; otherwise it is a state
+        named["spool"] = held[0]
+    state_names = (STATE_NAMES + VALVE_STATES[:valve_order] + tuple(law.state_names)
+                   + HELD_STATES)
+    check_unique_names(ctrl.name, state_names, tuple(named))
     y = ca.substitute(ca.vertcat(*named.values()), s, s_expr)
 
     def fn(name, ins, outs, in_names, out_names):
@@ -226,8 +230,7 @@ def build_sampled_loop(
         velocity=velocity,
         functions=functions,
         law=law,
-        state_names=STATE_NAMES + VALVE_STATES[:valve_order] + tuple(law.state_names)
-        + HELD_STATES,
+        state_names=state_names,
         output_names=tuple(named),
         n_plant=4 + valve_order,
         n_control=n_ctrl,
