@@ -246,10 +246,15 @@ def _reproduce_args(sub) -> None:
     p.set_defaults(func=_cmd_reproduce)
 
 
-def _check_runs(duration, force: bool, stiff: bool = False) -> None:
-    """``--duration`` of reproduce/report: positive, at least every run's step, in budget."""
+def _check_runs(duration, force: bool, stiff: bool = False, fixed_s: float = 0.0) -> None:
+    """``--duration`` of reproduce/report: positive, at least every run's step, in budget.
+
+    Every run is checked by :func:`~ehopt.runplan.plan_run`; the whole job (every run on both
+    scenarios, and again at half the step for the convergence column, plus ``fixed_s``: the
+    claims' verification budgets for ``report``) by :func:`~ehopt.runplan.plan_job`.
+    """
     from .reproduce import default_runs
-    from .runplan import plan_run
+    from .runplan import plan_job, plan_run, run_seconds
     from .simulate import _positive
 
     if duration is None:
@@ -259,15 +264,25 @@ def _check_runs(duration, force: bool, stiff: bool = False) -> None:
     largest = max(r.dt for r in runs)
     if duration < largest:
         raise InputError("--duration", duration, f"at least the runs' largest step {largest:g} s")
+    seconds, steps_all, n_runs, memory = 0.0, 0, 0, 0.0
     for r in runs:  # halving doubles the steps of the fixed-step runs
         steps_dt = r.dt / 2 if r.method != "cvodes" else r.dt
-        plan_run(dt=steps_dt, duration=duration, n_signals=70, force=force,
-                 dt_field=f"step of {r.controller}")
+        plan = plan_run(dt=steps_dt, duration=duration, n_signals=70, force=force,
+                        dt_field=f"step of {r.controller}")
+        # on 2 scenarios: the run at dt and at dt/2 (CVODES: once)
+        each = [plan.steps] if r.method == "cvodes" else [plan.steps // 2, plan.steps]
+        seconds += 2 * sum(run_seconds(r.controller, False, "single", n) for n in each)
+        steps_all += 2 * sum(each)
+        n_runs += 2 * len(each)
+        memory += 2 * len(each) * plan.bytes_estimate  # every result is kept for the figures
+    plan_job(runs=n_runs, steps=steps_all, step_seconds=seconds, fixed_s=fixed_s, force=force,
+             bytes_estimate=memory, field="--duration", value=duration)
 
 
 def _add_force(p) -> None:
     p.add_argument("--force", action="store_true",
-                   help="run even above the step (1e8 per run) and output-memory (2 GB) budgets")
+                   help="run even above the step (1e8 per run), output-memory (2 GB) and "
+                   "estimated run-time (1 h) budgets")
 
 
 def _cmd_reproduce(args) -> int:
@@ -388,8 +403,10 @@ def _cmd_report(args) -> int:
     from .verify.claims import load_claim
 
     out = check_output_dir(args.out)
-    _check_runs(args.duration, args.force)
     claims = [load_claim(f) for f in _claim_files(args.proofs, field="--proofs")]
+    # the whole job: the reproduction and every claim's verification budget
+    _check_runs(args.duration, args.force,
+                fixed_s=sum(float(c.budget["max_seconds"]) for c in claims))
     seen = {}
     for claim in claims:  # certificates/NAME.cert.json must not be shared
         if claim.name in seen:

@@ -11,6 +11,13 @@ estimate, and refuses, in one line naming the option, what cannot be meant:
 Runs whose outputs are estimated above :data:`NOTE_BYTES` go ahead with a one-line note giving
 the estimated memory. :func:`check_scenario_fits` refuses a reference amplitude beyond the
 plant's stroke. Commands such as ``simulate``, ``tune`` or ``montecarlo`` call these first.
+
+**The cost model** (:func:`plan_job`): a run costs :data:`RUN_COST_S` plus its steps times
+:data:`STEP_COST_S` of its engine and cost class (:func:`run_seconds`); a job's runs are
+divided among its workers, plus a stated fixed part; its memory is what it keeps per run. A
+job estimated above :data:`MAX_JOB_SECONDS` or :data:`MAX_JOB_BYTES` is refused unless
+``force``, in one line with the estimate (``ehopt montecarlo``, ``reproduce``, ``report``).
+The constants are measured by ``benchmarks/bench_cost.py`` (after compiling).
 """
 
 from __future__ import annotations
@@ -30,6 +37,15 @@ __all__ = [
     "plan_run",
     "check_scenario_fits",
     "human_bytes",
+    "human_seconds",
+    "STEP_COST_S",
+    "MAX_JOB_SECONDS",
+    "MAX_JOB_BYTES",
+    "JobPlan",
+    "RUN_COST_S",
+    "cost_class",
+    "run_seconds",
+    "plan_job",
 ]
 
 DT_FLOOR_S = 1e-9
@@ -41,6 +57,124 @@ MAX_OUTPUT_BYTES = 2 * 10**9
 NOTE_BYTES = 2 * 10**8
 """Estimated output memory above which a run says how much it will take."""
 _BYTES_PER_VALUE = 8 * 3  # float64, held in chunks, stacked once, copied into the CSV text
+
+
+MAX_JOB_SECONDS = 3600.0
+"""Estimated run time of a job [s] (simulation, all workers together) without ``--force``."""
+MAX_JOB_BYTES = MAX_OUTPUT_BYTES
+"""Estimated memory of a job [bytes] without ``--force``."""
+STEP_COST_S = {
+    ("pid", "ideal", "single"): 1.2e-5,
+    ("pid", "ideal", "batch"): 3.2e-7,
+    ("pid", "rig", "single"): 1.2e-5,
+    ("pid", "rig", "batch"): 1.4e-6,
+    ("rbf", "ideal", "single"): 1.4e-5,
+    ("rbf", "ideal", "batch"): 2.6e-6,
+    ("rbf", "rig", "single"): 1.4e-5,
+    ("rbf", "rig", "batch"): 2.6e-6,
+}
+"""Wall time per simulated integration step per run [s], by (cost class, loop, engine): the
+5-state PID or the 61-state RBF laws; the ideal loop or the rig's sampled loop; one run through
+``Simulator`` or one lane of a 64-run ``BatchSimulator`` batch. Compiling is not included.
+Measured by ``benchmarks/bench_cost.py`` on the project's 2-core machine while six sessions
+shared it (load 8-9; docs/outputs.md, "Cost model"), rounded up; where a rig figure came out
+below the ideal loop's (noise), the ideal one is used."""
+RUN_COST_S = {
+    ("pid", "ideal", "single"): 0.13,
+    ("pid", "ideal", "batch"): 0.004,
+    ("pid", "rig", "single"): 0.13,
+    ("pid", "rig", "batch"): 0.004,
+    ("rbf", "ideal", "single"): 0.17,
+    ("rbf", "ideal", "batch"): 0.004,
+    ("rbf", "rig", "single"): 0.17,
+    ("rbf", "rig", "batch"): 0.004,
+}
+"""Fixed wall time of one run [s] besides its steps (packing, chunk calls, checks; issue 17
+point 2), same keys and source as :data:`STEP_COST_S`."""
+
+
+def run_seconds(controller: str, rig: bool, engine: str, steps: int) -> float:
+    """Estimated wall time of one run of ``steps`` integration steps [s], compiling excluded."""
+    key = cost_class(controller, rig, engine)
+    return RUN_COST_S[key] + steps * STEP_COST_S[key]
+
+
+def cost_class(controller: str, rig: bool, engine: str) -> tuple[str, str, str]:
+    """The :data:`STEP_COST_S` key of a controller name, a rig flag and ``single``/``batch``."""
+    return ("pid" if controller == "pid" else "rbf", "rig" if rig else "ideal", engine)
+
+
+def human_seconds(s: float) -> str:
+    """``3.2 h``-style duration."""
+    for unit, size, least in (("days", 86400.0, 2), ("h", 3600.0, 1), ("min", 60.0, 2)):
+        if s >= least * size:
+            return f"{s / size:.3g} {unit}"
+    return f"{s:.3g} s"
+
+
+@dataclass(frozen=True)
+class JobPlan:
+    """What a job of many runs will take (:func:`plan_job`).
+
+    Attributes
+    ----------
+    runs, steps : int
+        Simulations, and integration steps of all of them together.
+    seconds : float
+        Estimated wall time [s] with ``workers`` workers, compiling excluded.
+    bytes_estimate : float
+        Estimated memory [bytes].
+    workers : int
+        Workers the simulation time is divided among.
+    """
+
+    runs: int
+    steps: int
+    seconds: float
+    bytes_estimate: float
+    workers: int
+
+    def describe(self) -> str:
+        return (f"{self.runs:.3g} runs, {self.steps:.3g} steps: ~{human_seconds(self.seconds)} "
+                f"on {self.workers} worker{'s' if self.workers != 1 else ''}, "
+                f"~{human_bytes(self.bytes_estimate)}")
+
+
+def plan_job(*, runs: int, steps: int, step_seconds: float, workers: int = 1,
+             fixed_s: float = 0.0, bytes_estimate: float = 0.0, force: bool = False,
+             field: str, value) -> JobPlan:
+    """Estimate a job and refuse it beyond the budget unless ``force``.
+
+    Parameters
+    ----------
+    runs, steps : int
+        Number of simulations and their integration steps in all.
+    step_seconds : float
+        Simulation time of all the runs on one worker [s]: the sum of :func:`run_seconds`.
+    workers : int
+        Workers running in parallel (``step_seconds`` is divided among them).
+    fixed_s : float
+        Further estimated time [s] (e.g. the verification budgets of ``report``).
+    bytes_estimate : float
+        Estimated memory [bytes].
+    force : bool
+        Accept a job above :data:`MAX_JOB_SECONDS` or :data:`MAX_JOB_BYTES`.
+    field, value
+        The option and value the message names (``--n``, 100000000).
+
+    Raises
+    ------
+    InputError
+        One line with the estimate and the budget.
+    """
+    workers = max(1, int(workers))
+    seconds = fixed_s + step_seconds / workers
+    plan = JobPlan(int(runs), int(steps), seconds, float(bytes_estimate), workers)
+    if not force and (seconds > MAX_JOB_SECONDS or bytes_estimate > MAX_JOB_BYTES):
+        raise InputError(field, value, f"a job within {human_seconds(MAX_JOB_SECONDS)} and "
+                         f"{human_bytes(MAX_JOB_BYTES)} (estimated {plan.describe()}); pass "
+                         "--force to run it")
+    return plan
 
 
 def human_bytes(n: float) -> str:

@@ -5,6 +5,7 @@ functions included), so a lazy import inside a function cannot hide a circle.
 """
 
 import ast
+import functools
 import subprocess
 import sys
 from pathlib import Path
@@ -65,8 +66,13 @@ def _circles(edges: dict[str, set[str]]) -> list[list[str]]:
     return found
 
 
+@functools.cache
+def _graph() -> dict[str, set[str]]:
+    return _edges(_modules())
+
+
 def test_no_import_circles():
-    circles = _circles(_edges(_modules()))
+    circles = _circles(_graph())
     assert not circles, "import circles (each module must import only from below; move what " \
         "both sides need to a module below them):\n" + "\n".join(" -> ".join(c) for c in circles)
 
@@ -74,8 +80,7 @@ def test_no_import_circles():
 def test_the_circle_check_finds_a_circle():
     edges = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
     assert _circles(edges) == [["a", "b", "c", "a"]]
-    mods = _modules()
-    edges = _edges(mods)
+    edges = _graph()
     # a function-level import is an edge; the shared helper sits below the commands
     assert "ehopt.robust.dask_runner" in edges["ehopt.robust.montecarlo"]
     assert "ehopt.controllers.gainsfile" in edges["ehopt.robust.cli"]
@@ -114,6 +119,8 @@ def _imported(argv: list[str], cwd: Path = ROOT) -> tuple[int, set[str]]:
     (["verify", "proofs/step1-paper-eq25.toml", "--no-write"], 0,
      {"cvxpy", "matplotlib", "dask", "distributed"}),
     (["derive", "--controller", "pid"], 0, _HEAVY | {"mpmath"}),
+    # refused by its cost estimate, before anything is built
+    (["montecarlo", "--spread", "0.1", "--n", "100000000"], 2, _HEAVY | {"dask", "mpmath"}),
     (["tune", "--bound", "1e-4", "--method", "nope"], 2, _HEAVY),
 ])
 def test_a_command_imports_only_what_it_needs(argv, code, forbidden):

@@ -55,6 +55,9 @@ def montecarlo_args(sub) -> None:
     p.add_argument("--out", metavar="DIR", type=Path, help="write JSON, CSV, histograms and the "
                    "worst cases as plant files")
     p.add_argument("--json", action="store_true", help="print the JSON summary")
+    p.add_argument("--force", action="store_true",
+                   help="run even when the estimated run time (1 h) or memory (2 GB) is above "
+                        "the budget")
     p.set_defaults(func=cmd_montecarlo)
 
 
@@ -94,12 +97,19 @@ def _spec(args):
 
 
 def cmd_montecarlo(args) -> int:
-    from .montecarlo import run_montecarlo
+    import os
+
+    from .montecarlo import estimate, run_montecarlo
     from .output import check_out_dir, summary, write_result
 
     spec = _spec(args)  # every input checked before any work
     if args.out is not None:
         check_out_dir(args.out)
+    # the cost before anything is built; a scheduler's workers are unknown here: all on one
+    workers = 1 if args.scheduler else (args.workers or os.cpu_count() or 1)
+    plan = estimate(spec, workers=workers, force=args.force)
+    if plan.seconds > 60:
+        print(f"ehopt montecarlo: estimated {plan.describe()}", file=sys.stderr, flush=True)
     res = run_montecarlo(spec, workers=args.workers, scheduler=args.scheduler, progress=True)
     if args.out is not None:
         data, _ = write_result(res, args.out, gains_file=args.gains)

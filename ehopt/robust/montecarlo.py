@@ -29,6 +29,7 @@ from ..params import PlantParams
 from ..progress import Progress
 from ..records import Record
 from ..rig.params import RigParams
+from ..runplan import JobPlan, plan_job, run_seconds
 from ..scenarios import Scenario
 from .batch import METRICS, BatchSimulator
 from .spreads import SpreadSet
@@ -116,6 +117,33 @@ class MonteCarloSpec:
         if self.layout is not None:
             ctrl = type(ctrl)(layout=RBFLayout.from_dict(self.layout))
         return ctrl
+
+
+_BYTES_PER_SAMPLE = 300
+"""Memory kept per sample besides its figures [bytes]: status and message strings, the job's
+index list, its row of samples.csv (measured with tracemalloc, rounded up)."""
+
+
+def estimate(spec: MonteCarloSpec, *, workers: int, force: bool = False) -> JobPlan:
+    """Run time and memory of the job (:func:`ehopt.runplan.plan_job`), before anything is built.
+
+    ``spec.n + 1`` runs (the nominal plant too) at the batched kernel's cost; memory:
+    the figures and sampled parameters of every sample plus :data:`_BYTES_PER_SAMPLE`.
+
+    Raises
+    ------
+    InputError
+        ``--n``: the job is above the budget and ``force`` is not set (one line, the estimate).
+    """
+    dt = spec.controller_instance().recommended_dt if spec.dt is None else spec.dt
+    duration = spec.scenario.duration if spec.duration is None else spec.duration
+    steps = math.ceil(duration / dt - 1e-9)
+    per_sample = 8 * (len(METRICS) + len(spec.spreads.parameters)) + _BYTES_PER_SAMPLE
+    runs = spec.n + 1
+    cost = run_seconds(spec.controller, spec.has_rig, "batch", steps)
+    return plan_job(runs=runs, steps=runs * steps, step_seconds=runs * cost,
+                    workers=workers, bytes_estimate=runs * per_sample, force=force,
+                    field="--n", value=spec.n)
 
 
 _SIMULATORS: dict = {}
