@@ -220,6 +220,10 @@ def verify_claim(
         raise InputError("--level", level, f"one of {', '.join(LEVELS)}")
     if not isinstance(claim, Claim):
         claim = load_claim(claim)
+    # imported before the clock starts: scipy.stats (Sobol points) costs 0.5-2 s per process
+    from .bnb import branch_and_bound
+    from .search import sample, worst_case_search
+
     start = time.perf_counter()
     problem = problem if problem is not None else claim.build()
     stats: dict = {"variables": len(problem.names)}
@@ -237,8 +241,6 @@ def verify_claim(
                        "their terms do not cancel")
     if elim.get("undecided"):
         return undecided(f"cannot eliminate {_names(elim['targets'])}: {elim['reason']}")
-    from .bnb import branch_and_bound
-    from .search import sample, worst_case_search
 
     unconfirmed = []
 

@@ -282,7 +282,7 @@ def eliminate(system, sound, condition: ca.SX, neighbourhood: ca.SX, targets: li
 def _search_counterexample(system, sound, condition, neighbourhood, xt, idx, rest_sym,
                            rest_names, lo, hi, claim, affine, n_points=256, tries=24):
     """Points z of the box and W~ on the line c b(z) (or +-1), confirmed exactly."""
-    from scipy.stats import qmc  # here: importing scipy.stats costs 0.5-1.7 s per process
+    from scipy.stats import qmc  # here: importing scipy.stats costs 0.5-2 s per process
 
     from .exact import confirm
 

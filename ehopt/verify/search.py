@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+from scipy.stats import qmc
 
 __all__ = ["SearchOutcome", "sample", "worst_case_search"]
 
@@ -56,8 +57,6 @@ def _evaluate(problem, Z: np.ndarray, chunk: int = 8192):
 
 def sample(problem, n_points: int = 2**16, seed: int = 0) -> SearchOutcome:
     """Evaluate the claim at scrambled Sobol points of the box and at its corners."""
-    from scipy.stats import qmc  # here: importing scipy.stats costs 0.5-1.7 s per process
-
     start = time.perf_counter()
     lo, hi = problem.lo, problem.hi
     d = len(lo)
