@@ -15,10 +15,11 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "outputs.md"
 
 
 def _documented(section: str) -> dict[str, str]:
-    """``column -> unit`` of the first table under the ``## ...`` heading containing section."""
+    """``column -> unit`` of the table under the heading containing ``section``."""
     text = DOC.read_text()
     start = text.index(section)
-    body = text[start: text.find("\n## ", start + 1) if "\n## " in text[start + 1:] else None]
+    end = text.find("\n#", start)  # the next heading
+    body = text[start: end if end >= 0 else None]
     units = {}
     for line in body.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
