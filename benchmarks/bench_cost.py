@@ -7,10 +7,11 @@ Usage::
 For each engine (one run through :class:`ehopt.simulate.Simulator`; a batch of 64 runs through
 :class:`ehopt.robust.batch.BatchSimulator`) and each cost class of runplan.STEP_COST_S (the
 5-state PID; the 61-state RBF laws; the same with the rig's sampled loop), it simulates the
-high-speed scenario for 0.4 s and 2 s (``--short``: 0.1 s and 0.5 s) after a warm-up call that
-compiles, and fits ``wall = runs * (per_run + steps * per_step)`` through the two: the slope is
-the cost per simulated step per run (``runplan.STEP_COST_S``), the intercept the fixed cost of
-a run (``runplan.RUN_COST_S``). Writes ``DIR/cost_benchmark.json`` with both beside the
+high-speed scenario for 0.4 s and 2 s (``--short``: the PID only, 0.1 s and 0.5 s, to keep it
+from rotting in the tests) after a warm-up call that compiles, and fits
+``wall = runs * (per_run + steps * per_step)`` through the two: the slope is the cost per
+simulated step per run (``runplan.STEP_COST_S``), the intercept the fixed cost of a run
+(``runplan.RUN_COST_S``). Writes ``DIR/cost_benchmark.json`` with both beside the
 constants runplan.py uses now. To recalibrate, run it and copy the figures (rounded up) into
 runplan.py.
 """
@@ -79,9 +80,10 @@ def main(argv=None) -> int:
     ap.add_argument("--short", action="store_true")
     args = ap.parse_args(argv)
     durations = (0.1, 0.5) if args.short else (0.4, 2.0)
-    rows = [measure(c, r, e, durations) for c, r in CASES for e in ("single", "batch")]
+    cases = CASES[:1] if args.short else CASES
+    rows = [measure(c, r, e, durations) for c, r in cases for e in ("single", "batch")]
     args.out.mkdir(parents=True, exist_ok=True)
-    data = {"machine": platform.platform(), "processor": platform.processor(),
+    data = {"short": args.short, "machine": platform.platform(), "processor": platform.processor(),
             "date": time.strftime("%Y-%m-%d %H:%M:%S"), "load_average": os.getloadavg(),
             "rows": rows}
     (args.out / "cost_benchmark.json").write_text(json.dumps(data, indent=2) + "\n")
