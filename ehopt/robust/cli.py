@@ -13,9 +13,7 @@ __all__ = ["montecarlo_args", "cmd_montecarlo"]
 
 
 def montecarlo_args(sub) -> None:
-    from ..cli_help import add_subcommand
-    from ..controllers import controller_names
-    from ..scenarios import scenario_names
+    from ..cli_help import add_subcommand, names_help
 
     p = add_subcommand(
         sub,
@@ -28,9 +26,10 @@ def montecarlo_args(sub) -> None:
         details="Fields of montecarlo.json and the spread-file format: docs/robust.md.",
     )
     p.add_argument("--scenario", default="high-speed",
-                   help=f"{' | '.join(scenario_names())} or a scenario .toml file")
+                   help=names_help("ehopt.scenarios", "scenario_names",
+                                   " or a scenario .toml file"))
     p.add_argument("--controller", default="rbfsmeso-corrected",
-                   help=" | ".join(controller_names()))
+                   help=names_help("ehopt.controllers", "controller_names"))
     p.add_argument("--n", type=int, default=200, metavar="N", help="number of sampled plants")
     p.add_argument("--spread", type=float, metavar="S",
                    help="relative spread S (uniform +-S) of bulk modulus, leakage, mass, damping, "
@@ -56,11 +55,14 @@ def montecarlo_args(sub) -> None:
     p.add_argument("--out", metavar="DIR", type=Path, help="write JSON, CSV, histograms and the "
                    "worst cases as plant files")
     p.add_argument("--json", action="store_true", help="print the JSON summary")
+    p.add_argument("--force", action="store_true",
+                   help="run even when the estimated run time (1 h) or memory (2 GB) is above "
+                        "the budget")
     p.set_defaults(func=cmd_montecarlo)
 
 
 def _spec(args):
-    from ..cli import _controller_and_gains
+    from ..controllers.gainsfile import controller_and_gains as _controller_and_gains
     from ..params import PlantParams
     from ..rig import load_params
     from ..scenarios import load_scenario
@@ -101,12 +103,19 @@ def _spec(args):
 
 
 def cmd_montecarlo(args) -> int:
-    from .montecarlo import run_montecarlo
+    import os
+
+    from .montecarlo import estimate, run_montecarlo
     from .output import check_out_dir, summary, write_result
 
     spec = _spec(args)  # every input checked before any work
     if args.out is not None:
         check_out_dir(args.out)
+    # the cost before anything is built; a scheduler's workers are unknown here: all on one
+    workers = 1 if args.scheduler else (args.workers or os.cpu_count() or 1)
+    plan = estimate(spec, workers=workers, force=args.force)
+    if plan.seconds > 60:
+        print(f"ehopt montecarlo: estimated {plan.describe()}", file=sys.stderr, flush=True)
     res = run_montecarlo(spec, workers=args.workers, scheduler=args.scheduler, progress=True)
     if args.out is not None:
         data, _ = write_result(res, args.out, gains_file=args.gains)

@@ -8,6 +8,7 @@ infeasible run also removes a previous run's gains (they belong to the same set)
 
 from __future__ import annotations
 
+import importlib
 import math
 import sys
 from pathlib import Path
@@ -21,10 +22,7 @@ EXIT_INFEASIBLE = 1
 
 
 def add_parser(sub) -> None:
-    from ..cli_help import add_subcommand
-    from ..controllers import controller_names
-    from ..scenarios import scenario_names
-    from .formulation import DEFAULT_VARY, METHODS, OBJECTIVES
+    from ..cli_help import add_subcommand, lazy_help, names_help
 
     p = add_subcommand(
         sub,
@@ -40,17 +38,19 @@ def add_parser(sub) -> None:
         details="Constraints, solvers and the fields of tuning.json: docs/tuning.md.",
     )
     p.add_argument("--controller", default="rbfsmeso-corrected",
-                   help=" | ".join(controller_names()))
+                   help=names_help("ehopt.controllers", "controller_names"))
     p.add_argument("--scenario", action="append", metavar="NAME",
-                   help=f"{' | '.join(scenario_names())} or FILE.toml (repeat; default: both)")
+                   help=names_help("ehopt.scenarios", "scenario_names",
+                                   " or FILE.toml (repeat; default: both)"))
     p.add_argument("--bound", type=float, required=True, metavar="E_MAX",
                    help="bound on the simulated and the certified max |e1| [m]")
-    p.add_argument("--objective", default="activity", help=" | ".join(OBJECTIVES))
-    p.add_argument("--method", default="lmi", help=" | ".join(METHODS))
-    p.add_argument("--vary", metavar="LIST",
-                   help="gains to tune with optional lo:hi bounds, e.g. k1,c_e1=1:50,omega_e "
-                        f"(default: {','.join(DEFAULT_VARY)}, those the law has; bounds "
-                        "start/100:100 start)")
+    p.add_argument("--objective", default="activity",
+                   help=names_help("ehopt.tune.formulation", "OBJECTIVES"))
+    p.add_argument("--method", default="lmi", help=names_help("ehopt.tune.formulation", "METHODS"))
+    p.add_argument("--vary", metavar="LIST", help=lazy_help(lambda: (
+        "gains to tune with optional lo:hi bounds, e.g. k1,c_e1=1:50,omega_e (default: "
+        + ",".join(importlib.import_module("ehopt.tune.formulation").DEFAULT_VARY)
+        + ", those the law has; bounds start/100:100 start)")))
     p.add_argument("--params", metavar="FILE|rig",
                    help="plant (and rig) parameters: TOML with [plant] and [rig], or the "
                         "preset rig")
@@ -68,7 +68,7 @@ def add_parser(sub) -> None:
 
 
 def _problem(args):
-    from ..cli import _controller_and_gains
+    from ..controllers.gainsfile import controller_and_gains as _controller_and_gains
     from ..rig import load_params
     from .formulation import METHODS, TuningProblem
 
