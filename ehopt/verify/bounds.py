@@ -28,9 +28,10 @@ def s1_bound(result) -> float | None:
     if lyap not in ("0.5*s1^2", "s1^2/2", "0.5*s1**2"):
         return None
     if p.bound_rate is not None:
-        if p.bound_rate <= 0:
+        if not (p.bound_rate > 0 and p.bound_offset >= 0):  # (a negative offset: no bound)
             return None
-        return math.sqrt(2 * p.bound_offset / p.bound_rate)
+        v = 2 * p.bound_offset / p.bound_rate  # inf for a tiny rate, never an exception
+        return math.sqrt(v) if math.isfinite(v) else None
     neigh = p.claim.table.get("neighbourhood", p.claim.table["lyapunov"]).replace(" ", "")
     if neigh != lyap:
         return None

@@ -429,17 +429,30 @@ def replay(problem: Problem, x0: np.ndarray, w: np.ndarray, steps: int = 200) ->
     }
     if problem.bound_rate is not None:
         c, d = problem.bound_rate, problem.bound_offset
-        env = [
-            # the solution of v' = -c v + d (c < 0 too: a growth rate; c = 0: v0 + d t)
-            V0 * math.exp(-c * t) + (d / c * (1 - math.exp(-c * t)) if c != 0 else d * t)
-            for t in ts
-        ]
+        env = [envelope(V0, c, d, t) for t in ts]
         out["claimed_envelope"] = env
         out["violates_claim"] = bool(any(v > e for v, e in zip(Vs[1:], env[1:])))
     else:
         out["violates_claim"] = bool(max(Vs[1:]) >= Vs[0])
     out["V_rises"] = bool(max(Vs[1:]) > Vs[0])
     return out
+
+
+def envelope(v0: float, c: float, d: float, t: float) -> float:
+    """The solution ``v0 exp(-c t) + (d/c)(1 - exp(-c t))`` of ``v' = -c v + d`` at t >= 0.
+
+    Overflow-safe on any finite user numbers (issue 14 point 5): a growth rate (c < 0) whose
+    exponential leaves the double range gives +-inf (never an OverflowError), and ``0 * inf`` or
+    ``inf - inf`` a NaN that is reported as +inf (no violation shown). Written with ``expm1`` so
+    that a tiny c gives ``v0 + d t`` without cancellation.
+    """
+    with np.errstate(all="ignore"):
+        ct = np.float64(-c) * np.float64(t)
+        grow = np.exp(ct)  # inf beyond the double range, no exception
+        # (1 - exp(-c t))/c = t * (-expm1(-c t)/(-c t)), which is t where c t is 0
+        frac = np.float64(t) if ct == 0 else np.expm1(ct) / ct * np.float64(t)
+        v = (np.float64(v0) * grow if v0 != 0 else 0.0) + (np.float64(d) * frac if d != 0 else 0.0)
+    return float(v) if not np.isnan(v) else math.inf
 
 
 def _kept(problem: Problem, x: np.ndarray) -> np.ndarray:
