@@ -189,9 +189,8 @@ class Problem:
             names = system.names
             V_raw = parse_expression(t["lyapunov"], names, field="claim.lyapunov")
             if not strict:
-                rate_raw = parse_expression(str(t.get("rate", 0.0)), names, field="claim.rate")
-                offset_raw = parse_expression(str(t.get("offset", 0.0)), names,
-                                              field="claim.offset")
+                rate_raw = _number_or_expression(t.get("rate", 0.0), names, "claim.rate")
+                offset_raw = _number_or_expression(t.get("offset", 0.0), names, "claim.offset")
                 text = None
                 neigh_raw = ca.SX(1.0)  # > level everywhere: no region is excluded
             else:
@@ -410,6 +409,17 @@ class Problem:
 
 
 _EXACT_V: dict = {}
+
+
+def _number_or_expression(value, names: dict, field: str) -> ca.SX:
+    """A bound's rate or offset: a number in the table means the double TOML read (as every
+    number of a claim's tables does, issue 14 point 4); a string is an expression, whose literals
+    are exact decimals. The double is bound to a name, which the parser takes exactly."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if not math.isfinite(float(value)) or abs(value) >= 2**1024:
+            raise InputError(field, value, "a finite number or an expression")
+        return parse_expression("_number", {**names, "_number": float(value)}, field=field)
+    return parse_expression(value, names, field=field)
 
 
 def _check_built(t: dict, system: System, V, neighbourhood, rate, offset) -> None:

@@ -182,6 +182,33 @@ def _sub(alo, ahi, blo, bhi):
     return rlo, rhi
 
 
+_SPLIT = 134217729.0  # 2**27 + 1, Dekker's splitter
+
+
+def _exact_product(p, a, ahi, b, bhi):
+    """Where both factors are points and the float product ``p = a*b`` is exact.
+
+    Dekker's TwoProduct error (exact without FMA when nothing overflows or underflows: factors
+    below 2**995, the product above 2**-960) is 0 exactly where the product needs no widening;
+    so ``rate * x`` at a collapsed face ``x = 0.5`` stays the double it is (issue 14 point 4: a
+    bound tight in double arithmetic is proven, as rule 9 does for sums).
+    """
+    point = (a == ahi) & (b == bhi)
+    if not point.any():
+        return None
+    ok = point & (np.abs(a) < 2.0**995) & (np.abs(b) < 2.0**995) & (np.abs(p) > 2.0**-960)
+    if not ok.any():
+        return None
+    t = _SPLIT * a
+    a1 = t - (t - a)
+    a2 = a - a1
+    t = _SPLIT * b
+    b1 = t - (t - b)
+    b2 = b - b1
+    err = (((a1 * b1 - p) + a1 * b2) + a2 * b1) + a2 * b2
+    return ok & (err == 0)
+
+
 def _mul(alo, ahi, blo, bhi):
     p1, p2, p3, p4 = alo * blo, alo * bhi, ahi * blo, ahi * bhi
     # A NaN product is 0*inf (bounds are never NaN), to be counted as 0: fmin/fmax skip it,
@@ -196,7 +223,11 @@ def _mul(alo, ahi, blo, bhi):
         lo = np.where(zero_inf, np.fmin(lo, 0.0), lo)
         hi = np.where(zero_inf, np.fmax(hi, 0.0), hi)
         return np.where(exact0, 0.0, _down(lo)), np.where(exact0, 0.0, _up(hi)), zero_inf
-    return np.where(exact0, 0.0, _down(lo)), np.where(exact0, 0.0, _up(hi))
+    rlo, rhi = np.where(exact0, 0.0, _down(lo)), np.where(exact0, 0.0, _up(hi))
+    exact = _exact_product(p1, alo, ahi, blo, bhi)
+    if exact is not None and exact.any():
+        rlo, rhi = np.where(exact, p1, rlo), np.where(exact, p1, rhi)
+    return rlo, rhi
 
 
 def _div(alo, ahi, blo, bhi):
