@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from .interval import IntervalFunction
+from .interval import IntervalFunction, _down, _up
+from .sound import ELIMINATED
 
 __all__ = ["BnBOutcome", "branch_and_bound"]
 
@@ -132,7 +133,13 @@ def branch_and_bound(
     F = IntervalFunction(sound.check_function(), track_jumps=True)
     Gi = IntervalFunction(sound.gradient_function())
     p_lo, p_hi = sound.p_lo[:, None], sound.p_hi[:, None]
-    t_lo, t_hi = -np.ones(1), np.ones(1)  # the eliminated states in V (see SoundForm)
+    # V continuous on a neighbourhood of the closed box, not only on it (issue 14 point 2): a
+    # state fixed at a jump of V, or a face on one, leaves every comparison constant on the box
+    # while V jumps the instant the flow moves. V's discontinuous operations are evaluated on
+    # the box widened outwards by an ulp (only when V has any)
+    VJ = _jump_function(sound)
+    # the eliminated states in V and the kink symbols of the Dini derivative (see SoundForm)
+    t_lo, t_hi = -np.ones(1 + len(sound.kappas)), np.ones(1 + len(sound.kappas))
     dom_strict = sound.domain_strict[:, None]
     point = _Mapped(problem.check)
     dom_point = _Mapped(sound.domain_point_function()) if sound.domain else None
@@ -187,6 +194,9 @@ def branch_and_bound(
         # V proven continuous on the box: the derivative of a V that jumps (sign, a comparison,
         # if_else, atan2's cut) says nothing about V along trajectories, which cross the jump
         v_ok = ~F.jumps[3][0]
+        if VJ is not None:
+            VJ([_down(lo), p_lo, t_lo], [_up(hi), p_hi, t_hi])
+            v_ok &= ~VJ.jumps[0][0]
         continuous = (~F.jumps[0][0] & np.isfinite(c_lo) & np.isfinite(c_hi) & domain_ok
                       & v_ok)
         excluded = domain_ok & ((n_hi <= level) if problem.strict else np.zeros(B, dtype=bool))
@@ -241,6 +251,17 @@ def branch_and_bound(
         k = sum(b.shape[1] for b in stuck_lo)
         return finish("undecided", f"{k} boxes too small to split further in floating point")
     return finish("certified", "every box proven or excluded")
+
+
+def _jump_function(sound):
+    """V's continuity flags from its discontinuous operations only, or None if it has none."""
+    from .interval import _JUMPS
+
+    f = ca.Function("v_jumps", [sound.z, sound.p, ca.vertcat(ELIMINATED, *sound.kappas)],
+                    [sound.lyapunov])
+    if not any(f.instruction_id(k) in _JUMPS for k in range(f.n_instructions())):
+        return None
+    return IntervalFunction(f, track_jumps="ops")
 
 
 class _Mapped:

@@ -43,6 +43,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..records import read_toml
+from .dini import dini
 from .expr import collecting, parse_expression
 from .schema import located, validate
 from .sound import SoundForm
@@ -200,7 +201,10 @@ class Problem:
         sound = SoundForm.build(system, col, V_raw, neigh_raw, rate_raw, offset_raw, strict)
         system = replace(system, f=col.nearest(system.f))  # the float system: nearest doubles
         V = col.nearest(V_raw)
-        Vdot = ca.mtimes(ca.jacobian(V, system.x), system.f)
+        if sound.kappas:  # abs/min/max in V: its upper Dini derivative (see dini.py)
+            Vdot = dini(V, [system.x, system.w], system.x, system.f, interval=False)[0]
+        else:
+            Vdot = ca.mtimes(ca.jacobian(V, system.x), system.f)
         if not strict:
             rate, offset = col.nearest(rate_raw), col.nearest(offset_raw)
             for what, e in (("claim.rate", rate), ("claim.offset", offset)):
@@ -239,6 +243,10 @@ class Problem:
                 patterns,
                 f"patterns matching states among {', '.join(system.states)}",
             )
+        if targets and sound.kappas:
+            raise InputError("claim.eliminate", patterns, "no eliminated states with abs, min or "
+                             "max in V (the elimination proof does not expand its Dini "
+                             "derivative)")
         if targets:
             from .eliminate import eliminate
 

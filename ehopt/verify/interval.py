@@ -24,6 +24,10 @@ are returned as ``[-inf, inf]``.
 
 Continuity flags
 ----------------
+With ``track_jumps="ops"`` only the discontinuous operations set the flags (a value that may be
+undefined does not): the branch-and-bound evaluates V so on a slightly inflated box, for the
+continuity of V on a neighbourhood of the closed box (issue 14 point 2).
+
 With ``track_jumps=True`` every slot also carries "may jump on the box": set where a
 discontinuous operation's arguments allow a jump (``sign``, comparisons, logic, ``floor``/``ceil``
 with a non-point result; ``if_else_zero`` with an undecided condition; ``atan2`` meeting its
@@ -566,7 +570,7 @@ class IntervalFunction:
         the ``OP_*`` code).
     """
 
-    def __init__(self, f: casadi.Function, track_jumps: bool = False):
+    def __init__(self, f: casadi.Function, track_jumps: bool | str = False):
         self.track_jumps = track_jumps
         if not f.is_a("SXFunction"):
             f = f.expand()
@@ -696,12 +700,12 @@ class IntervalFunction:
                 elif kind == _CONST:
                     wlo[o], whi[o], wnan[o] = a, b, kernel  # kernel slot: NaN constant
                     if track:
-                        wjump[o] = kernel
+                        wjump[o] = kernel if track is True else False
                     continue
                 elif kind == _INPUT:
                     wlo[o], whi[o], wnan[o] = in_lo[a][b], in_hi[a][b], in_nan[a][b]
                     if track:
-                        wjump[o] = in_nan[a][b]
+                        wjump[o] = in_nan[a][b] if track is True else False
                     continue
                 else:
                     out_lo[a][b] = where(wnan[o], -_INF, wlo[o])
@@ -721,7 +725,7 @@ class IntervalFunction:
                 if track:
                     # a slot may jump where an operand may, where this operation may (see
                     # _JUMPS), or where its value may be undefined (NaN)
-                    j = wjump[a] | nan | bad
+                    j = wjump[a] | nan | bad if track is True else wjump[a].copy()
                     if b is not None:
                         j = j | wjump[b]
                     code = self._jump[step]

@@ -20,6 +20,7 @@ import numpy as np
 from mpmath import iv
 
 from .constants import _KEEP, Collector, Constant
+from .dini import dini, has_kinks
 from .exact import ExactFunction
 
 __all__ = ["SoundForm", "lift_constants", "ELIMINATED"]
@@ -115,6 +116,9 @@ class SoundForm:
     domain: list = field(default_factory=list)
     z: ca.SX | None = None
     lyapunov: ca.SX | None = None
+    full_condition_iv: ca.SX | None = None
+    kappas: list = field(default_factory=list)
+    condition_iv: ca.SX | None = None
     _exact: ExactFunction | None = None
 
     @classmethod
@@ -128,11 +132,19 @@ class SoundForm:
         Vs, fs, ns, rs, os_, *doms = new
         consts = list(collector.constants) + lifted
         p = ca.vertcat(p0, *[c.symbol for c in lifted]) if lifted else p0
-        Vdot = ca.mtimes(ca.jacobian(Vs, x), fs)
+        kappas: list = []
+        if has_kinks(Vs, [x, w, p]):
+            # abs/min/max in V: the upper Dini derivative along the flow (issue 14 point 1),
+            # exact at points, and an interval form sound on boxes that meet a kink or a tie
+            Vdot, Vdot_iv, kappas = dini(Vs, [x, w, p], x, fs)
+        else:
+            Vdot = Vdot_iv = ca.mtimes(ca.jacobian(Vs, x), fs)
         cond = Vdot if strict else Vdot + rs * Vs - os_
+        cond_iv = Vdot_iv if strict else Vdot_iv + rs * Vs - os_
         lo = np.array([c.lo for c in consts], dtype=float)
         hi = np.array([c.hi for c in consts], dtype=float)
-        return cls(x, w, p, lo, hi, consts, Vs, fs, cond, ns, doms, info)
+        return cls(x, w, p, lo, hi, consts, Vs, fs, cond, ns, doms, info,
+                   full_condition_iv=cond_iv, kappas=kappas)
 
     @property
     def domain_strict(self) -> np.ndarray:
@@ -142,6 +154,7 @@ class SoundForm:
         """Restrict to the variables z: set the eliminated states ``targets`` to ``values`` (0, or
         a counterexample's values); ``condition`` is the proven reduced condition, if any."""
         cond = self.full_condition if condition is None else condition
+        cond_iv = self.full_condition_iv if condition is None else condition
         neigh, dom, V = self.full_neighbourhood, list(self.full_domain), self.V
         if targets is not None and targets.numel():
             vals = ca.DM(values)
@@ -149,22 +162,27 @@ class SoundForm:
             dom = [ca.substitute(d, targets, vals) for d in dom]
             if condition is None:
                 cond = ca.substitute(cond, targets, vals)
+                cond_iv = ca.substitute(cond_iv, targets, vals)
             # V keeps the eliminated states as one symbol ranging over [-1, 1] (see
             # check_function): substituting 0 would let CasADi erase W~ * sign(...) and with it
             # the jump of a coefficient that the continuity flags must see
             V = ca.substitute(V, targets, ca.repmat(ELIMINATED, targets.numel(), 1))
         self.z, self.condition, self.neighbourhood, self.domain = z, cond, neigh, dom
+        self.condition_iv = cond_iv
         self.lyapunov = V
 
     def check_function(self) -> ca.Function:
         """(z, p, t) -> (condition, neighbourhood, domain vector, V) for the interval evaluator.
 
+        t = (the eliminated states in V, the kink symbols of the interval form of the Dini
+        derivative), each to be enclosed by [-1, 1]; the condition is that interval form.
+
         V is there for its continuity flags only: a box is proven only where V is proven
         continuous (a derivative of a V that jumps says nothing about V along trajectories).
         """
         dom = ca.vertcat(*self.domain) if self.domain else ca.SX(1.0)
-        return ca.Function("sound", [self.z, self.p, ELIMINATED],
-                           [self.condition, self.neighbourhood, dom, self.lyapunov])
+        return ca.Function("sound", [self.z, self.p, ca.vertcat(ELIMINATED, *self.kappas)],
+                           [self.condition_iv, self.neighbourhood, dom, self.lyapunov])
 
     def domain_point_function(self) -> ca.Function:
         """z -> domain margins in floating point (constants at their nearest doubles)."""
