@@ -57,6 +57,8 @@ def test_true_claims_end_as_expected_within_their_budget(path):
     if res.status == "certified":
         # "within a stated time": the claim's budget; exceeding it ends the check undecided
         assert res.stats["remaining_boxes"] == 0
+        if "expect_region_inside_box" in claim.table:  # a region flag says no more than proven
+            assert res.stats["region_inside_box"] is claim.table["expect_region_inside_box"]
     elif path.stem.startswith("near-miss"):  # floating point alone would refute this true claim
         from ehopt.verify.search import sample
 

@@ -19,6 +19,7 @@ __all__ = ["validate", "located", "finite_number", "CLAIM_KEYS", "TABLES", "BUDG
 CLAIM_KEYS = {
     "name", "description", "system", "controller", "lyapunov", "condition", "level",
     "neighbourhood", "region", "rate", "offset", "eliminate", "matrix", "input_matrix", "expect",
+    "expect_region_inside_box",
 }
 TABLES = {"claim", "states", "inputs", "gains", "plant", "rbf", "budget", "dynamics", "constants"}
 BUDGET_KEYS = {"max_boxes": "a whole number in [1, 1e12]", "max_seconds": "a finite number > 0 s"}
@@ -144,6 +145,13 @@ def validate(data) -> tuple[dict, dict]:
         region = finite_number("claim.region", table["region"], "a finite number > 0 (V <= C)")
         if region <= 0:
             raise InputError("claim.region", table["region"], "a finite number > 0 (V <= C)")
+    if "expect_region_inside_box" in table:
+        if "region" not in table:
+            raise InputError("claim.expect_region_inside_box", table["expect_region_inside_box"],
+                             "no such expectation without a region")
+        if not isinstance(table["expect_region_inside_box"], bool):
+            raise InputError("claim.expect_region_inside_box",
+                             table["expect_region_inside_box"], "true or false")
     expect = table.get("expect")
     if expect is not None and (not isinstance(expect, str)
                                or expect not in ("certified", "refuted", "undecided")):

@@ -29,7 +29,8 @@ def interval_function(fn: ca.Function):
 
 
 def inside_box(problem, C: float, max_pieces: int = 20000) -> bool:
-    """Whether V > C is proven on every face of the box (over the states that vary).
+    """Whether V > C is proven on every face of the box (over the states that vary), and every
+    fixed state's rate is proven exactly 0 on the box.
 
     Then the connected part of ``{V <= C}`` around the origin cannot reach the box's boundary,
     and (with the neighbourhood ``{V <= level}``) a trajectory starting in it stays in it: a
@@ -37,6 +38,15 @@ def inside_box(problem, C: float, max_pieces: int = 20000) -> bool:
     """
     F = interval_function(problem.region_sound_function())
     p_lo, p_hi = problem.sound.p_lo[:, None], problem.sound.p_hi[:, None]
+    fixed = [i for i in range(problem.n_states) if not problem.hi[i] > problem.lo[i]]
+    if fixed:
+        # a fixed state is a pair of faces that the whole box lies on: trajectories leave the
+        # box through them unless its rate is proven exactly 0 on the box (issue 14 point 3)
+        sound = problem.sound
+        rates = interval_function(ca.Function("rates", [sound.z, sound.p], [sound.f]))
+        (r_lo,), (r_hi,) = rates([problem.lo[:, None], p_lo], [problem.hi[:, None], p_hi])
+        if not all(r_lo[i, 0] == 0 and r_hi[i, 0] == 0 for i in fixed):
+            return False
     faces_lo, faces_hi = [], []
     for i in range(problem.n_states):
         if problem.hi[i] > problem.lo[i]:
@@ -45,7 +55,7 @@ def inside_box(problem, C: float, max_pieces: int = 20000) -> bool:
                 lo[i] = hi[i] = end
                 faces_lo.append(lo)
                 faces_hi.append(hi)
-    if not faces_lo:
+    if not faces_lo:  # every state fixed (and still): no face to reach, but nothing shown
         return False
     lo, hi = np.array(faces_lo).T, np.array(faces_hi).T
     scale = np.where(problem.hi > problem.lo, problem.hi - problem.lo, 1.0)[:, None]
