@@ -21,6 +21,7 @@ import numpy as np
 from ..errors import InputError
 from ..outputs import dumps_json
 from ..records import atomic_write_text
+from .budget import BudgetExhausted, deadline, remaining
 from .claims import Claim, Problem, load_claim
 from .sublevel import inside_box, interval_function  # noqa: F401 (interval_function: API)
 
@@ -225,6 +226,18 @@ def verify_claim(
     from .search import sample, worst_case_search
 
     start = time.perf_counter()
+    seconds = max_seconds or claim.budget["max_seconds"]
+    # the budget covers the whole check, parsing and building included (issue 14 point 6)
+    with deadline(seconds):
+        try:
+            return _verify(claim, level, max_boxes, seconds, samples, progress, problem, start)
+        except BudgetExhausted as exc:
+            stats = {"variables": len(problem.names) if problem is not None else None}
+            return _undecided(claim, level, problem, stats, start,
+                              f"budget of {seconds:g} s exhausted while {exc.where}")
+
+
+def _verify(claim, level, max_boxes, max_seconds, samples, progress, problem, start):
     problem = problem if problem is not None else claim.build()
     stats: dict = {"variables": len(problem.names)}
 
@@ -269,8 +282,12 @@ def verify_claim(
         return undecided(f"worst-case search from {s.evaluations} starts found no violation "
                          f"(largest condition {s.worst:.4g}; not a proof){note}")
     budget = claim.budget
+    left = remaining()
+    if left is not None and left <= 0:
+        raise BudgetExhausted("sampling")
     out = branch_and_bound(problem, max_boxes=max_boxes or budget["max_boxes"],
-                           max_seconds=max_seconds or budget["max_seconds"], progress=progress)
+                           max_seconds=max_seconds if left is None else min(max_seconds, left),
+                           progress=progress)
     stats.update(boxes_processed=out.processed, boxes_proven=out.proven,
                  boxes_excluded=out.excluded, max_depth=out.max_depth, bnb_s=out.wall_s,
                  boxes_per_s=out.processed / out.wall_s if out.wall_s > 0 else None,

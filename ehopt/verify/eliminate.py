@@ -120,8 +120,11 @@ def canonical_polynomial(f: ca.Function, exact: dict | None = None):
     def key_of(p):
         return frozenset(p.items())
 
+    from .budget import check as budget_check  # the time budget covers the expansion
+
     try:
         for k in range(f.n_instructions()):
+            budget_check("expanding V' for the elimination")
             op, ins, o = f.instruction_id(k), f.instruction_input(k), f.instruction_output(k)
             o0 = o[0]
             if op == ca.OP_CONST:

@@ -32,6 +32,7 @@ import casadi as ca
 import mpmath
 
 from ..errors import InputError
+from . import budget
 from .constants import (
     _ACTIVE,
     _KEEP,
@@ -78,7 +79,30 @@ FUNCTIONS = {
 
 _ARITY = {"min": 2, "max": 2, "atan2": 2, "if_else": 3}
 CONSTANTS = {"pi": math.pi, "e": math.e}
-_MAX_LENGTH = 20000
+# Parser limits (docs/verification.md, "Parser limits"): each keeps one step of the parser short,
+# so that the time budget (budget.py), checked at every node, bounds the whole parse
+_MAX_LENGTH = 20000  # characters of an expression
+_MAX_DEPTH = 200  # nesting levels
+MAX_EXPONENT = 400  # |decimal exponent| of a literal written with e/E
+_MAX_DIGITS = 4300  # digits of a decimal literal (Python's own limit of int conversion)
+_MAX_RATIONAL_BITS = 65536  # bits of the operands of an exact rational fold (else an interval)
+
+
+def _bits(q: Fraction) -> int:
+    return q.numerator.bit_length() + q.denominator.bit_length()
+
+
+def _exponent_in_range(written: str, fail) -> None:
+    """Refuse a literal whose decimal exponent is outside [-MAX_EXPONENT, MAX_EXPONENT]: its
+    exact value would have that many digits (``1e-99999999`` took minutes to convert)."""
+    low = written.lower()
+    if "e" not in low or low.startswith("0x"):
+        return
+    exp = low.rsplit("e", 1)[1]
+    digits = exp.lstrip("+-")
+    if not digits.isdigit() or len(digits) > 6 or int(digits) > MAX_EXPONENT:
+        fail(f"literals with a decimal exponent in [-{MAX_EXPONENT}, {MAX_EXPONENT}] "
+             f"(not {written[:40]})")
 
 _COMPARE = {ast.Lt: ca.lt, ast.LtE: ca.le, ast.Gt: ca.gt, ast.GtE: ca.ge, ast.Eq: ca.eq,
             ast.NotEq: ca.ne}
@@ -177,8 +201,9 @@ def parse_expression(
             fail(f"constants inside the domain ({what})")
 
     def build(node, depth=0):
-        if depth > 200:
-            fail("an expression nested at most 200 levels deep")
+        budget.check(f"parsing {field}")
+        if depth > _MAX_DEPTH:
+            fail(f"an expression nested at most {_MAX_DEPTH} levels deep")
         if isinstance(node, ast.Expression):
             return build(node.body, depth + 1)
         if (
@@ -190,9 +215,13 @@ def parse_expression(
             if not math.isfinite(value):
                 fail("finite numbers")
             written = seg(node).replace("_", "")
+            _exponent_in_range(written, fail)
             try:
                 q = Fraction(written)  # the decimal as written, exactly
             except (ValueError, ZeroDivisionError):
+                if not isinstance(node.value, int):  # (an int is exact: 0x1f, 0o17, ...)
+                    fail(f"decimal literals of at most {_MAX_DIGITS} digits "
+                         f"(not {written[:40]}...)")
                 q = Fraction(node.value)
             return _Const.rational(q, written)
         if isinstance(node, ast.Name):
@@ -299,12 +328,17 @@ def parse_expression(
     def const_binop(op, a, b, where):
         fa, fb = a.frac, b.frac
         ea, eb = a.ev, b.ev
+        if fa is not None and fb is not None and not isinstance(op, ast.Pow) and (
+                _bits(fa) + _bits(fb) > _MAX_RATIONAL_BITS):
+            # exact rational arithmetic on such numbers costs more than any budget allows
+            # (gcds of numbers with millions of digits): kept as a 256-bit interval instead
+            fa = fb = None
         if isinstance(op, ast.Add):
             if fa is not None and fb is not None:
                 return _Const.rational(fa + fb, where)
             return _Const(None, lambda: ea() + eb(), where)
         if isinstance(op, ast.Sub):
-            return sub(a, b)
+            return sub(a, b) if fa is not None else _Const(None, lambda: ea() - eb(), where)
         if isinstance(op, ast.Mult):
             if fa is not None and fb is not None:
                 return _Const.rational(fa * fb, where)

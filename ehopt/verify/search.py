@@ -44,7 +44,10 @@ class SearchOutcome:
 def _evaluate(problem, Z: np.ndarray, chunk: int = 8192):
     conds, neighs = [], []
     fn = problem.check.map(chunk, "serial")
+    from .budget import check
+
     for k in range(0, Z.shape[1], chunk):
+        check("sampling")
         block = Z[:, k : k + chunk]
         m = block.shape[1]
         if m < chunk:
