@@ -9,6 +9,9 @@ Measures (best of a few runs, on this machine):
   certified and the refuted level, the time, and the true maximal level computed independently
   (SLSQP minimising V on ``{V' = 0}``, many starts); and the time to check one level, the task
   the dReal-based tools (LyZNet and its predecessors) time at about 0.1-0.3 s;
+* boxes per second against the size of the interval program (issue 14 point 7), on dense
+  quadratic V over n states (``long_claim``): ``boxes/s x instructions`` and the cost of one
+  evaluation per box at 1 and at 256 boxes a call;
 * how the box count and time grow with the state dimension, on stable linear systems
   ``x' = A x`` (``A = -I + S``, S skew with entries 0.5) with V = x' P x from an LMI (cvxpy with
   Clarabel), on ``[-1, 1]^n`` outside ``{V <= 1e-2}``.
@@ -97,6 +100,54 @@ def bench_dimensions(dims: list[int], repeats: int) -> list[dict]:
     return rows
 
 
+def long_claim(n: int) -> dict:
+    """A dense quadratic V over n states (n^2 terms; V' has several hundred for n >= 8) of a
+    weakly coupled nonlinear system, on a box whose condition closes in a few dozen boxes."""
+    names = [f"x{i}" for i in range(n)]
+    V = " + ".join(f"{1.0 if i == j else 0.01 * (1 + (7 * i + 3 * j) % 5)!r}*{a}*{b}"
+                   for i, a in enumerate(names) for j, b in enumerate(names))
+    dyn = {a: f"-{a} + 0.1*{names[(i + 1) % n]} - 0.1*{names[i - 1]} "
+              f"+ 0.05*{names[(i + 1) % n]}*{names[i - 1]}" for i, a in enumerate(names)}
+    return {"claim": {"system": "expression", "lyapunov": V, "neighbourhood": "x0^2",
+                      "level": 0.25},
+            "dynamics": dyn,
+            "states": {a: ([0.5, 1.0] if i == 0 else [-0.1, 0.1]) for i, a in enumerate(names)}}
+
+
+def bench_expression_size(sizes: list[int], repeats: int) -> list[dict]:
+    """Boxes per second against the size of the interval program (issue 14 point 7): the cost
+    of a box should grow no faster than the expression, so ``boxes/s x instructions`` should
+    not fall as n grows. Also the cost of one evaluation of the condition per box at 1 and at
+    256 boxes a call (a call's overhead is per instruction, shared by the boxes of a batch)."""
+    from ehopt.verify.interval import IntervalFunction
+
+    rows = []
+    for n in sizes:
+        claim = claim_from_dict(long_claim(n), name=f"dense-{n}")
+        wall, res = _best(lambda c=claim: verify_claim(c, "sound", samples=2**10), repeats)
+        sound = res.problem.sound
+        fn = sound.check_function()
+        instr = fn.n_instructions() + sound.gradient_function().n_instructions()
+        F = IntervalFunction(fn, track_jumps=True)
+        p_lo, p_hi = sound.p_lo[:, None], sound.p_hi[:, None]
+        t = np.ones(1 + len(sound.kappas))
+        per_box = {}
+        for B in (1, 256):
+            lo = np.repeat(res.problem.lo[:, None], B, axis=1)
+            hi = np.repeat(res.problem.hi[:, None], B, axis=1)
+            args = ([lo, p_lo, -t], [hi, p_hi, t])
+            call, _ = _best(lambda F=F, args=args: F(*args), repeats)
+            per_box[B] = call / B
+        rate = res.stats.get("boxes_per_s")
+        rows.append({"states": n, "status": res.status, "instructions": instr,
+                     "boxes": res.stats.get("boxes_processed"), "wall_s": wall,
+                     "boxes_per_s": rate,
+                     "rate_x_instructions": rate * instr if rate else None,
+                     "s_per_box_at_1": per_box[1], "s_per_box_at_256": per_box[256],
+                     "us_per_box_instruction_at_256": 1e6 * per_box[256] / fn.n_instructions()})
+    return rows
+
+
 VDP = {"claim": {"system": "expression", "lyapunov": "1.5*x1^2 - x1*x2 + x2^2", "level": 1e-2},
        "states": {"x1": [-3.0, 3.0], "x2": [-3.0, 3.0]},
        "dynamics": {"x1": "-x2", "x2": "x1 + (x1^2 - 1)*x2"}}
@@ -168,6 +219,17 @@ def markdown(data: dict) -> str:
     for r in data["dimensions"]:
         lines.append(f"| {r['dimension']} | {r['status']} | {r['wall_s']:.3g} | {r['boxes']} | "
                      f"{r['boxes_per_s']:.0f} |")
+    lines += ["", "Expression size (dense quadratic V over n states; boxes/s x instructions "
+              "stays flat when the cost of a box grows no faster than the expression):", "",
+              "| n | status | instructions | boxes | wall [s] | boxes/s | boxes/s x instr. "
+              "| s/box, 1 box a call | s/box, 256 a call | us/box/instr. (256) |",
+              "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in data["expression_size"]:
+        lines.append(f"| {r['states']} | {r['status']} | {r['instructions']} | {r['boxes']} | "
+                     f"{r['wall_s']:.3g} | {r['boxes_per_s']:.3g} | "
+                     f"{r['rate_x_instructions']:.3g} | {r['s_per_box_at_1']:.3g} | "
+                     f"{r['s_per_box_at_256']:.3g} | "
+                     f"{r['us_per_box_instruction_at_256']:.3g} |")
     return "\n".join(lines) + "\n"
 
 
@@ -183,7 +245,9 @@ def main(argv=None) -> int:
             "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(),
                         "python": platform.python_version()},
             "proofs": bench_proofs(repeats), "region": bench_region(repeats),
-            "dimensions": bench_dimensions(dims, repeats)}
+            "dimensions": bench_dimensions(dims, repeats),
+            "expression_size": bench_expression_size([2, 4] if args.short else [2, 4, 8, 12, 16],
+                                                     repeats)}
     md = markdown(data)
     atomic_write_text(args.out / "verify_benchmark.json", json.dumps(data, indent=2) + "\n")
     atomic_write_text(args.out / "verify_benchmark.md", md)

@@ -62,6 +62,10 @@ def test_verification_benchmark_short(tmp_path):
     data = json.loads((tmp_path / "verify_benchmark.json").read_text())
     assert {r["claim"] for r in data["proofs"]} >= {"step1-paper-eq25", "combined-paper"}
     assert all(r["status"] == (r["expect"] or "certified") for r in data["proofs"])
+    sizes = data["expression_size"]  # boxes/s against expression size (issue 14 point 7)
+    assert [r["states"] for r in sizes] == [2, 4] and all(r["status"] == "certified"
+                                                          for r in sizes)
+    assert sizes[1]["instructions"] > sizes[0]["instructions"] > 0
     assert [r["status"] for r in data["dimensions"]] == ["certified"] * len(data["dimensions"])
     region = data["region"]
     assert region["certified"] <= region["true_level"] <= region["refuted"]

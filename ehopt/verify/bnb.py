@@ -224,14 +224,18 @@ def branch_and_bound(
                               cex[0])
             # collapse only where the condition is proven continuous (and defined) on the box:
             # a derivative says nothing across a jump of sign, if_else, a comparison, atan2...
-            lo, hi, changed = _collapse(Gi, lo, hi, collapsible, continuous, p_lo, p_hi)
+            # one gradient enclosure per box serves both the collapse and the split (it is the
+            # costliest evaluation: about the condition's size again, issue 14 point 7)
+            (g_lo,), (g_hi,) = Gi([lo, p_lo], [hi, p_hi])
+            lo, hi, changed = _collapse(g_lo, g_hi, lo, hi, collapsible, continuous)
             if changed.any():  # a face of the box: evaluate it again before splitting
                 queue_lo.append(lo[:, changed])
                 queue_hi.append(hi[:, changed])
                 queue_depth.append(depth[changed])
                 lo, hi, depth = lo[:, ~changed], hi[:, ~changed], depth[~changed]
-            lo1, hi1, lo2, hi2, tiny = _split(Gi, lo, hi, scale, width0, continuous[~changed],
-                                              p_lo, p_hi)
+                g_lo, g_hi = g_lo[:, ~changed], g_hi[:, ~changed]
+            lo1, hi1, lo2, hi2, tiny = _split(g_lo, g_hi, lo, hi, scale, width0,
+                                              continuous[~changed])
             if tiny.any():  # cannot be split further in floating point: give up on these
                 leaves.add("open", lo[:, tiny], hi[:, tiny])
                 stuck_lo.append(lo[:, tiny])
@@ -319,15 +323,15 @@ def _counterexample(problem, point_fn, lo, hi, batch, budget):
     return None
 
 
-def _collapse(Gi, lo, hi, collapsible, continuous, p_lo, p_hi):
-    """Collapse variables in which the condition is monotone to the face where it is largest,
-    on the boxes where it is proven continuous and defined.
+def _collapse(g_lo, g_hi, lo, hi, collapsible, continuous):
+    """Collapse variables in which the condition is monotone (its gradient enclosure g_lo, g_hi
+    over the box is sign-definite) to the face where it is largest, on the boxes where it is
+    proven continuous and defined.
 
     Returns the new bounds and which boxes changed (those must be evaluated again).
     """
     if not collapsible.any() or lo.shape[1] == 0 or not continuous.any():
         return lo, hi, np.zeros(lo.shape[1], dtype=bool)
-    (g_lo,), (g_hi,) = Gi([lo, p_lo], [hi, p_hi])
     ok = collapsible[:, None] & (hi > lo) & continuous[None, :]
     inc = (g_lo >= 0) & ok
     dec = (g_hi <= 0) & ok & ~inc
@@ -336,11 +340,10 @@ def _collapse(Gi, lo, hi, collapsible, continuous, p_lo, p_hi):
     return new_lo, new_hi, (inc | dec).any(axis=0)
 
 
-def _split(Gi, lo, hi, scale, width0, continuous, p_lo, p_hi):
+def _split(g_lo, g_hi, lo, hi, scale, width0, continuous):
     """Bisect each box along its smear-maximising dimension (a heuristic: any choice is sound);
     where the condition may jump the smear is blind to the jump, so the widest dimension is
     split instead."""
-    (g_lo,), (g_hi,) = Gi([lo, p_lo], [hi, p_hi])
     width = _width(lo, hi)
     g = np.maximum(np.abs(g_lo), np.abs(g_hi))
     smear = np.where(width > 0, width * np.where(np.isfinite(g), g, np.inf), -1.0)

@@ -363,7 +363,15 @@ class Problem:
         Z = np.asarray(Z, dtype=float).reshape(len(self.names), -1)
         if self.region is None:
             return np.ones(Z.shape[1], dtype=bool)
-        v = np.asarray(self.region_fn.map(Z.shape[1])(Z), dtype=float).ravel()
+        maps = _REGION_MAPS.setdefault(id(self.region_fn), (self.region_fn, {}))
+        if maps[0] is not self.region_fn:  # (an id reused by another Function)
+            maps = _REGION_MAPS[id(self.region_fn)] = (self.region_fn, {})
+        if len(_REGION_MAPS) > 8:
+            _REGION_MAPS.pop(next(iter(_REGION_MAPS)))
+        fn = maps[1].get(Z.shape[1])
+        if fn is None:  # mapped once per size, not traced again at every call
+            fn = maps[1][Z.shape[1]] = self.region_fn.map(Z.shape[1])
+        v = np.asarray(fn(Z), dtype=float).ravel()
         return v <= self.region
 
     def confirm(self, z: np.ndarray):
@@ -417,6 +425,7 @@ class Problem:
 
 
 _EXACT_V: dict = {}
+_REGION_MAPS: dict = {}
 
 
 def _number_or_expression(value, names: dict, field: str) -> ca.SX:

@@ -246,8 +246,19 @@ def parse_expression(
                 return _Const(-inner.frac if inner.frac is not None else None,
                               lambda: -ev(), f"-({inner.text})")
             return -inner
-        if isinstance(node, ast.BinOp):
+        if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Pow):
             return binop(node, build(node.left, depth + 1), build(node.right, depth + 1))
+        if isinstance(node, ast.BinOp):
+            # a left-nested chain a + b - c * d ... is built iteratively, so that a flat sum of
+            # hundreds of terms is not "nested" hundreds of levels deep (only real nesting is)
+            chain = []
+            while isinstance(node, ast.BinOp) and not isinstance(node.op, ast.Pow):
+                chain.append(node)
+                node = node.left
+            value = build(node, depth + 1)
+            for link in reversed(chain):
+                value = binop(link, value, build(link.right, depth + 1))
+            return value
         if isinstance(node, ast.Compare):
             if len(node.ops) != 1 or type(node.ops[0]) not in _COMPARE:
                 fail("single comparisons < <= > >= == !=")
