@@ -230,14 +230,16 @@ def verify_claim(
     # the budget covers the whole check, parsing and building included (issue 14 point 6)
     with deadline(seconds):
         try:
-            return _verify(claim, level, max_boxes, seconds, samples, progress, problem, start)
+            return _verify(claim, level, max_boxes, seconds, samples, progress, problem, start,
+                           (sample, worst_case_search, branch_and_bound))
         except BudgetExhausted as exc:
             stats = {"variables": len(problem.names) if problem is not None else None}
             return _undecided(claim, level, problem, stats, start,
                               f"budget of {seconds:g} s exhausted while {exc.where}")
 
 
-def _verify(claim, level, max_boxes, max_seconds, samples, progress, problem, start):
+def _verify(claim, level, max_boxes, max_seconds, samples, progress, problem, start, tools):
+    sample, worst_case_search, branch_and_bound = tools
     problem = problem if problem is not None else claim.build()
     stats: dict = {"variables": len(problem.names)}
 
