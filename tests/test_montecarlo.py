@@ -36,7 +36,7 @@ def test_batched_figures_equal_single_runs():
     sim = Simulator("pid", dt=1e-4)
     for i, plant in enumerate(plants):
         one = sim.run(plant, PIDGains(), HIGH, nominal=nom, duration=1.0)
-        for k in ("max_abs_error_m", "rms_error_m", "max_abs_u"):
+        for k in ("max_abs_error_m", "rms_error_m", "max_abs_u", "rms_du_dt"):
             assert res.metrics[k][i] == pytest.approx(one.metrics[k], rel=1e-9)
     assert res.status == ["ok"] * 3
 
@@ -56,7 +56,7 @@ def test_batched_rig_runs_equal_single_runs():
     for i in range(2):
         one = sim.run(plants[i], PIDGains(), HIGH, nominal=preset.plant, duration=0.5,
                       rig=rigs[i])
-        for k in ("max_abs_error_m", "rms_error_m", "max_abs_u"):
+        for k in ("max_abs_error_m", "rms_error_m", "max_abs_u", "rms_du_dt"):
             assert res.metrics[k][i] == pytest.approx(one.metrics[k], rel=1e-9)
 
 

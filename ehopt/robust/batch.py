@@ -30,10 +30,11 @@ from .kernel import LANE_MULTIPLE, aligned_empty, build_kernel
 
 __all__ = ["BatchSimulator", "BatchResult", "METRICS"]
 
-METRICS = ("max_abs_error_m", "rms_error_m", "max_abs_u", "eso_max_error_N")
+METRICS = ("max_abs_error_m", "rms_error_m", "max_abs_u", "eso_max_error_N", "rms_du_dt")
 """Figures of each run: max |e1| [m], RMS e1 [m], max |u| [V], max |ESO error| [N] (NaN for a
-controller without an ESO). Same definitions as :func:`ehopt.results.tracking_metrics` and
-:func:`ehopt.reproduce.eso_metrics`, over every recorded sample including t = 0."""
+controller without an ESO), RMS du/dt [V/s] (the control activity: difference quotient of the
+recorded u over the output interval). Same definitions as :func:`ehopt.results.tracking_metrics`
+and :func:`ehopt.reproduce.eso_metrics`, over every recorded sample including t = 0."""
 
 
 @dataclass
@@ -238,6 +239,7 @@ class BatchSimulator:
         e0, u0 = Y0[names.index("error")], Y0[names.index("u")]
         max_e, sum_e2, count = np.abs(e0), e0**2, np.ones(B)
         max_u = np.abs(u0)
+        last_u, sum_du2, n_du = np.array(u0), np.zeros(B), np.zeros(B)
         max_eso = np.abs(Y0[names.index("eso_error_N")]) if self.has_eso else np.full(B, np.nan)
         alive = np.ones(B, dtype=bool)
         alive[m:] = False
@@ -270,6 +272,10 @@ class BatchSimulator:
             sum_e2 += np.where(valid, e**2, 0.0).sum(axis=0)
             count += valid.sum(axis=0)
             max_u = np.maximum(max_u, np.where(valid, np.abs(u), 0.0).max(axis=0))
+            du = np.diff(np.vstack([last_u[None, :], u]), axis=0) / self.output_dt
+            sum_du2 += np.where(valid, du**2, 0.0).sum(axis=0)
+            n_du += valid.sum(axis=0)
+            last_u = np.where(valid[-1], u[-1], last_u)
             if self.has_eso:
                 eso = np.abs(Y[:, r["eso_error_N"]])
                 max_eso = np.maximum(max_eso, np.where(valid, eso, 0.0).max(axis=0))
@@ -298,6 +304,7 @@ class BatchSimulator:
             "rms_error_m": np.sqrt(sum_e2 / count)[:m],
             "max_abs_u": max_u[:m],
             "eso_max_error_N": max_eso[:m],
+            "rms_du_dt": np.where(n_du > 0, np.sqrt(sum_du2 / np.maximum(n_du, 1)), np.nan)[:m],
         }
         status = ["ok" if s == "completed" else "failed" for s in msg[:m]]
         return figs, status, msg[:m]

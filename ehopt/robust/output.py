@@ -21,14 +21,17 @@ from .plantfile import write_plant_file
 
 __all__ = ["check_out_dir", "summary", "write_result", "UNITS"]
 
-UNITS = {"max_abs_error_m": "m", "rms_error_m": "m", "max_abs_u": "V", "eso_max_error_N": "N"}
+UNITS = {"max_abs_error_m": "m", "rms_error_m": "m", "max_abs_u": "V", "eso_max_error_N": "N",
+         "rms_du_dt": "V/s"}
 LABELS = {
     "max_abs_error_m": "max |e1| [mm]",
     "rms_error_m": "RMS e1 [mm]",
     "max_abs_u": "max |u| [V]",
     "eso_max_error_N": "max |ESO error| [N]",
+    "rms_du_dt": "RMS du/dt [V/s]",
 }
-SCALE = {"max_abs_error_m": 1e3, "rms_error_m": 1e3, "max_abs_u": 1.0, "eso_max_error_N": 1.0}
+SCALE = {"max_abs_error_m": 1e3, "rms_error_m": 1e3, "max_abs_u": 1.0, "eso_max_error_N": 1.0,
+         "rms_du_dt": 1.0}
 
 
 def check_out_dir(out: str | os.PathLike) -> Path:

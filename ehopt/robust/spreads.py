@@ -259,9 +259,23 @@ class SpreadSet:
 
     def sample(self, nominal: PlantParams, seed: int, index: int) -> PlantParams:
         """The true plant of sample ``index``."""
-        z = self.draws(seed, index)
+        return self.apply(nominal, self.draws(seed, index))
+
+    def apply(self, nominal: PlantParams, z) -> PlantParams:
+        """The true plant of standard draws ``z`` (one per spread, in order; uniform spreads
+        reach their extremes at z = -1 and 1, so ``z`` in [-1, 1]^d is the parameter box)."""
         return nominal.replace(**{s.parameter: getattr(nominal, s.parameter) * s.factor(zk)
                                   for s, zk in zip(self.spreads, z) if not s.on_rig})
+
+    def apply_rig(self, rig: RigParams, z, noise_seed: int) -> RigParams:
+        """The rig of standard draws ``z`` with the noise seed ``noise_seed``."""
+        changes = {s.parameter: getattr(rig, s.parameter) * s.factor(zk)
+                   for s, zk in zip(self.spreads, z) if s.on_rig}
+        return rig.replace(**changes, seed=int(noise_seed))
+
+    def box(self) -> dict:
+        """``{field: (lo, hi)}`` multipliers of every spread (its extremes)."""
+        return {s.parameter: s.extremes() for s in self.spreads}
 
     def sample_rig(self, rig: RigParams, seed: int, index: int) -> RigParams:
         """The rig of sample ``index``: spreads applied and its own noise seed.
@@ -271,11 +285,8 @@ class SpreadSet:
         """
         if rig.is_ideal and not self.rig_spreads:
             return rig
-        z = self.draws(seed, index)
-        changes = {s.parameter: getattr(rig, s.parameter) * s.factor(zk)
-                   for s, zk in zip(self.spreads, z) if s.on_rig}
         noise_seed = int(np.random.SeedSequence([int(seed), int(index), 1]).generate_state(1)[0])
-        return rig.replace(**changes, seed=noise_seed)
+        return self.apply_rig(rig, self.draws(seed, index), noise_seed)
 
     def to_list(self) -> list[dict]:
         return [s.to_dict() for s in self.spreads]

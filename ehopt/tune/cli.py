@@ -19,6 +19,7 @@ from ..outputs import ResultFolder, check_output_dir, dumps_json, provenance, wr
 __all__ = ["add_parser", "write_outputs"]
 
 EXIT_INFEASIBLE = 1
+ROBUST_DEFAULTS = {"samples": 128, "seed": 0, "rounds": 6, "validate": 1000}
 
 
 def add_parser(sub) -> None:
@@ -62,6 +63,27 @@ def add_parser(sub) -> None:
                    help="simulated time per scenario [s] (default: the scenario's own)")
     p.add_argument("--max-iter", type=int, default=None, metavar="N",
                    help="solver iterations per solve (default: 30)")
+    p.add_argument("--spread", type=float, metavar="S",
+                   help="robust tune: relative spread S (uniform +-S) of the seven default plant "
+                        "parameters (as ehopt montecarlo)")
+    p.add_argument("--spread-file", metavar="FILE",
+                   help="robust tune: TOML [spread] table (plant and rig fields, as ehopt "
+                        "montecarlo; replaces --spread for the parameters it names)")
+    p.add_argument("--samples", type=int, metavar="N",
+                   help="robust tune: plants of each round's batched Monte Carlo (default 128)")
+    p.add_argument("--seed", type=int, metavar="K",
+                   help="robust tune: seed of the tuning samples (validation uses another)")
+    p.add_argument("--rounds", type=int, metavar="R",
+                   help="robust tune: outer rounds (tune on the set, search the box) at most")
+    p.add_argument("--validate", type=int, metavar="N",
+                   help="robust tune: fresh plants of the validation (default 1000)")
+    p.add_argument("--workers", type=int, metavar="W",
+                   help="robust tune: Monte Carlo worker processes (default: one per core)")
+    p.add_argument("--certified-bound", type=float, metavar="E",
+                   help="limit of the certified |e1| bound [m] (default: --bound)")
+    p.add_argument("--no-certificate", action="store_true",
+                   help="do not require the certified bound (laws the step-1 claim does not "
+                        "cover, e.g. rbfsmeso-adaptive)")
     p.add_argument("--out", type=Path, metavar="DIR", help="write gains.toml, tuning.json, PNG")
     p.add_argument("--json", action="store_true", help="print tuning.json's content")
     p.set_defaults(func=run_command)
@@ -84,10 +106,13 @@ def _problem(args):
     controller, start = _controller_and_gains(args.controller, args.gains)
     params = load_params(args.params)
     wv = None if args.valve_bandwidth is None else 2 * math.pi * args.valve_bandwidth
+    if args.certified_bound is not None and args.method != "lmi":
+        raise InputError("--certified-bound", args.certified_bound, "only with --method lmi")
     problem = TuningProblem.create(
         controller.name, scenarios=tuple(args.scenario or ("low-speed", "high-speed")),
         bound=args.bound, objective=args.objective, vary=args.vary, start=start,
         plant=params.plant, rig=params.rig, valve_bandwidth=wv, duration=args.duration,
+        certified_max=args.certified_bound, require_certificate=not args.no_certificate,
     )
     _check_budget(problem)
     return problem
@@ -109,14 +134,62 @@ def _check_budget(problem) -> None:
                  force_option=None)
 
 
+def _uncertainty(args, problem):
+    """The robust request (None without --spread/--spread-file), checked before any work."""
+    from ..robust.spreads import SpreadSet
+    from .robust import Uncertainty
+
+    if args.spread is None and args.spread_file is None:
+        for name in ("samples", "seed", "rounds", "validate", "workers"):
+            if getattr(args, name) is not None:
+                raise InputError(f"--{name}", getattr(args, name), "a robust tune (--spread or "
+                                 "--spread-file)")
+        return None
+    if args.method != "lmi":
+        raise InputError("--method", args.method, "lmi for a robust tune (the NLP route tunes "
+                         "on one plant)")
+    values = {}
+    for name, lo in (("samples", 8), ("seed", 0), ("rounds", 1), ("validate", 1)):
+        v = getattr(args, name)
+        v = ROBUST_DEFAULTS[name] if v is None else v
+        if v < lo:
+            raise InputError(f"--{name}", v, f"a whole number >= {lo}")
+        values[name] = v
+    if args.workers is not None and args.workers < 1:
+        raise InputError("--workers", args.workers, "a whole number >= 1")
+    spreads = SpreadSet()
+    if args.spread is not None:
+        spreads = SpreadSet.uniform(args.spread)
+    if args.spread_file is not None:
+        spreads = spreads.merged(SpreadSet.from_toml(args.spread_file))
+    if not spreads.spreads:
+        raise InputError("--spread-file", args.spread_file, "a [spread] table naming at least "
+                         "one parameter")
+    spreads.check(problem.model, problem.rig)
+    return Uncertainty(spreads, workers=args.workers, **values)
+
+
 def run_command(args) -> int:
     from ..progress import Progress
     from .run import Infeasible, tune
+    from .start import stabilising_start
 
     problem = _problem(args)
+    unc = _uncertainty(args, problem)
     out = check_output_dir(args.out) if args.out is not None else None
-    bar = Progress(1.0, f"tune/{args.method}")
     opts = {} if args.max_iter is None else {"max_iter": args.max_iter}
+    if unc is not None:
+        from .outer import robust_problem
+
+        problem = robust_problem(problem, unc)  # the slowest valve's limit, for the start too
+    problem, start = stabilising_start(problem)
+    if start.changed or start.factor != 1.0 or start.message.startswith("start: no"):
+        print(f"ehopt tune: {start.message}", file=sys.stderr)
+    if unc is not None:
+        from .robust_output import run_robust
+
+        return run_robust(args, problem, unc, start, out, opts)
+    bar = Progress(1.0, f"tune/{args.method}")
 
     def progress(k, total):
         bar.update(min(k / max(total, 1), 1.0))
@@ -128,6 +201,7 @@ def run_command(args) -> int:
         outcome, code, message = exc.outcome, EXIT_INFEASIBLE, str(exc)
     bar.close()
     data = outcome.to_json()
+    data["start"] = start.to_dict()
     data["provenance"] = provenance(plant=problem.plant, gains=outcome.gains,
                                     controller=problem.controller)
     if out is not None:
@@ -165,5 +239,5 @@ def write_outputs(out: Path, outcome, data: dict) -> None:
         save_figure(plot_iterations(outcome), tmp / "tuning.png")
         if outcome.feasible:
             outcome.gains.to_toml(tmp / "gains.toml")
-        if outcome.certified_after:  # the claims behind certified_bound_m, re-provable
+        if outcome.certified_after and outcome.problem.require_certificate:  # re-provable
             write_claims(tmp / "claims", outcome.certified_after)

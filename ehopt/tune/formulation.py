@@ -9,7 +9,7 @@ measures exactly what the constraints and objectives name.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -29,6 +29,7 @@ __all__ = [
     "TuningProblem",
     "ScenarioEval",
     "parse_vary",
+    "noise_model",
     "designed_rates",
     "loop_bandwidth",
     "evaluate",
@@ -125,6 +126,31 @@ class TuningProblem:
     dt: float = 1e-4
     duration: float | None = None
     rig: RigParams = field(default_factory=RigParams)
+    certified_max: float | None = None
+    """Limit of the certified |e1| bound [m] (None: ``bound``). A robust request may ask the
+    simulated error for less than the certificate can prove (``--certified-bound``)."""
+    require_certificate: bool = True
+    """Whether the certified bound is a constraint (``--no-certificate``: not required, e.g. for
+    ``rbfsmeso-adaptive``, whose sigma-modified, projected adaptive law the verifier's step-1
+    reduction does not cover; the simulated constraints still hold)."""
+    nominal: PlantParams | None = None
+    """The controller's model when it differs from the simulated ``plant`` (a plant of the
+    uncertainty set, :meth:`at`); None: the controller knows the plant."""
+
+    @property
+    def model(self) -> PlantParams:
+        """The plant the controller is designed on (``nominal``, else ``plant``)."""
+        return self.plant if self.nominal is None else self.nominal
+
+    def at(self, plant: PlantParams, rig: RigParams | None = None) -> TuningProblem:
+        """The same request on another true plant (and rig), the controller keeping this
+        problem's model. The noise model follows the rig; the loop-bandwidth limit stays this
+        problem's (a robust request sets it for the slowest valve of its set)."""
+        rig = self.rig if rig is None else rig
+        changes = {"plant": plant, "rig": rig, "nominal": self.model}
+        if rig.has_noise:
+            changes["noise"] = noise_model(rig, self.dt)
+        return replace(self, **changes)
 
     @property
     def noisy_plant(self) -> bool:
@@ -155,12 +181,21 @@ class TuningProblem:
             math.isfinite(bound) and 0 < bound < 0.1
         ):
             raise InputError("--bound", bound, "a tracking-error bound in (0, 0.1) m")
+        cm = kwargs.get("certified_max")
+        if cm is not None and (isinstance(cm, bool) or not isinstance(cm, (int, float))
+                               or not (math.isfinite(cm) and bound <= cm < 0.1)):
+            raise InputError("--certified-bound", cm,
+                             f"a certified-bound limit in [--bound = {bound:g}, 0.1) m")
         if objective not in OBJECTIVES:
             raise InputError("--objective", objective, f"one of {', '.join(OBJECTIVES)}")
         if not scenarios:
             raise InputError("--scenario", scenarios, "at least one scenario")
         scen = tuple(s if isinstance(s, Scenario) else load_scenario(s) for s in scenarios)
         start = ctrl.default_gains() if start is None else start
+        if kwargs.get("require_certificate", True) and "sigma_f2" in start.names():
+            raise InputError("--controller", controller,
+                             "a law the step-1 claim covers (the verifier does not reduce "
+                             "sigma-modified, projected adaptive laws), or --no-certificate")
         decisions = parse_vary(vary, start)
         rig0 = kwargs.get("rig") or RigParams()
         omega_max = kwargs.get("omega_max", cls.omega_max)
@@ -178,10 +213,7 @@ class TuningProblem:
         dt = kwargs.pop("dt", None) or ctrl.recommended_dt
         rig = kwargs.get("rig") or RigParams()
         if rig.has_noise:
-            fs = rig.sample_rate or 1.0 / dt
-            band = rig.noise_bandwidth or fs / 2
-            kwargs["noise"] = NoiseModel(sigma_y=rig.noise_position, sigma_p=rig.noise_pressure,
-                                         bandwidth=2 * math.pi * band)
+            kwargs["noise"] = noise_model(rig, dt)
         if rig.valve_order > 0 and kwargs.get("valve_bandwidth") is None:
             kwargs["valve_bandwidth"] = 2 * math.pi * rig.valve_bandwidth
         if rig.sample_rate > 0:  # Euler-discretised ESO: stable for omega_e Ts < 2; keep 25 % off
@@ -189,6 +221,11 @@ class TuningProblem:
                                       1.5 * rig.sample_rate)
         return cls(controller=controller, scenarios=scen, bound=float(bound), objective=objective,
                    vary=decisions, start=start, dt=dt, **kwargs)
+
+    @property
+    def certified_limit(self) -> float:
+        """Limit of the certified |e1| bound [m]."""
+        return self.bound if self.certified_max is None else self.certified_max
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -212,6 +249,14 @@ class TuningProblem:
         lo = np.array([d.lo for d in self.vary])
         hi = np.array([d.hi for d in self.vary])
         return np.clip(np.asarray(values, dtype=float), lo, hi)
+
+
+def noise_model(rig: RigParams, dt: float) -> NoiseModel:
+    """The noise model of a noisy rig (its levels and band; white up to fs/2 by default)."""
+    fs = rig.sample_rate or 1.0 / dt
+    band = rig.noise_bandwidth or fs / 2
+    return NoiseModel(sigma_y=rig.noise_position, sigma_p=rig.noise_pressure,
+                      bandwidth=2 * math.pi * band)
 
 
 def designed_rates(G) -> dict:
@@ -301,17 +346,23 @@ class Evaluator:
 
     def pack(self, gains: Record, scenario: Scenario) -> np.ndarray:
         """The simulator's parameter vector for ``gains`` on ``scenario``."""
-        if self.problem.rig.is_ideal:
-            return self.loop.pack(self.problem.plant, gains, scenario)
-        return self.loop.pack(self.problem.plant, gains, scenario, self.problem.rig)
+        pb = self.problem
+        if pb.rig.is_ideal:
+            return self.loop.pack(pb.plant, gains, scenario, pb.nominal)
+        return self.loop.pack(pb.plant, gains, scenario, pb.rig, pb.nominal)
 
-    def __call__(self, gains: Record) -> list[ScenarioEval]:
-        return [self.scenario(gains, s) for s in self.problem.scenarios]
+    def __call__(self, gains: Record, problem: TuningProblem | None = None) -> list[ScenarioEval]:
+        """Every scenario of ``problem`` (default: the evaluator's; another plant of the same
+        structure, :meth:`TuningProblem.at`, reuses the compiled simulator)."""
+        pb = self.problem if problem is None else problem
+        return [self.scenario(gains, s, pb) for s in pb.scenarios]
 
-    def scenario(self, gains: Record, scenario: Scenario) -> ScenarioEval:
+    def scenario(self, gains: Record, scenario: Scenario,
+                 problem: TuningProblem | None = None) -> ScenarioEval:
         self.runs += 1
-        res = self.sim.run(self.problem.plant, gains, scenario, duration=self.problem.duration,
-                           **({} if self.problem.rig.is_ideal else {"rig": self.problem.rig}))
+        pb = self.problem if problem is None else problem
+        res = self.sim.run(pb.plant, gains, scenario, duration=pb.duration, nominal=pb.nominal,
+                           **({} if pb.rig.is_ideal else {"rig": pb.rig}))
         p1, p2 = res["p1"], res["p2"]
         e3 = res["e3"] if "e3" in res.output_names else np.zeros(1)
         return ScenarioEval(
@@ -353,8 +404,8 @@ def violations(problem: TuningProblem, evals: list[ScenarioEval], extra: dict | 
     wl = problem.loop_bandwidth_max
     if wl is not None and extra.get("loop_bandwidth", 0.0) > wl:
         out.append(("loop bandwidth", extra["loop_bandwidth"], wl, "rad/s"))
-    if "certified_bound" in extra:
+    if "certified_bound" in extra and problem.require_certificate:
         cb = extra["certified_bound"]
-        if cb is None or cb > problem.bound:
-            out.append(("certified |e1| bound", cb, problem.bound, "m"))
+        if cb is None or cb > problem.certified_limit:
+            out.append(("certified |e1| bound", cb, problem.certified_limit, "m"))
     return out

@@ -245,7 +245,10 @@ class _GainSDP:
         cons += [t <= self.peak_max * (1 + s[0]), self.cert + self.dcert @ d <= s[1],
                  self.loop + self.dloop @ d <= s[2]]
         if objective == "error":
-            obj = t / self.peak_max
+            # t is e1 in units of the target already (peak_max = 1 in _linearise); t / peak_max
+            # would divide by a parameter, which is not DPP: cvxpy then canonicalised the whole
+            # problem again at every solve (1.6 s of 2.2 s per gain-step on the rig)
+            obj = t
         elif objective == "omega":
             obj = d[omega_index]
         else:
@@ -296,7 +299,12 @@ def _linearise(problem, modelset, pt, lo, hi, target, cert_smooth, wl, ref_h2,
         if wl is not None:
             dloop[j] = (math.log(max(mj.loop_peak, 1e-300))
                         - math.log(max(base.loop_peak, 1e-300))) / h
-    scale = max(target - base.dc_part, 1e-30)
+    # the static part |C A^-1 B_f| F_max is constant in the SDP; on a plant the controller's
+    # model does not match (a robust working set) it is no longer ~0 and can exceed the
+    # target, which made the SDP's scale 1e-30 and Clarabel fail (dual cost 1e51). Its
+    # dynamic part is then asked for a quarter of the target at least; the merit, which
+    # includes the static part at the candidate gains, decides whether the step is taken
+    scale = max(target - base.dc_part, 0.25 * target)
     # per point, coordinates in which Q_i is the identity (Q_i = L L')
     As, Gs, Bs, Hs, CCs, qs = [], [], [], [], [], []
     for i, (A, B, c, Q) in enumerate(zip(base.A, base.B_pk, base.c_pk, pt.Q)):

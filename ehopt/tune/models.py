@@ -27,7 +27,7 @@ from ..observer import load_rate_bound
 from .formulation import loop_bandwidth
 from .linear import LinearModel, OperatingPoint, build_linear_model
 
-__all__ = ["operating_points", "ModelSet", "Models"]
+__all__ = ["operating_points", "ModelSet", "ModelUnion", "Models"]
 
 TIME_SCALE = 1e3
 """Time unit of the SDPs [1/s]: eigenvalues of 1e1-1e4 1/s become 1e-2-1e1."""
@@ -50,7 +50,7 @@ def operating_points(problem, evals, lm: LinearModel,
         idx = set(moving[np.linspace(0, len(moving) - 1, per_scenario).astype(int)].tolist())
         worst = int(np.argmax(np.abs(res["error"])))
         idx.add(int(moving[np.argmin(np.abs(moving - worst))]))
-        pv = lm.loop.pack(problem.plant, problem.start, scen, problem.rig)
+        pv = lm.loop.pack(problem.plant, problem.start, scen, problem.rig, problem.nominal)
         for i in sorted(idx):
             t = float(res.t[i])
             s = np.asarray(signals(t, pv)).ravel()
@@ -120,7 +120,8 @@ class ModelSet:
 
     def _raw(self, gains, k, op):
         pb = self.problem
-        return self.lm.at(op, self.lm.loop.pack(pb.plant, gains, pb.scenarios[k], pb.rig))
+        return self.lm.at(op, self.lm.loop.pack(pb.plant, gains, pb.scenarios[k], pb.rig,
+                                                pb.nominal))
 
     def __call__(self, gains) -> Models:
         noise = self.problem.noise
@@ -188,6 +189,37 @@ class ModelSet:
                       c_e3_h2=e3h_l,
                       scenario=[k for k, _ in raws])
 
+
+
+class ModelUnion:
+    """The frozen models of several plants (one :class:`ModelSet` each) as one set of points.
+
+    Every bound of the LMI route is a maximum over points (peak, H2, e3 proxy per scenario), so
+    the union makes each of them the worst case over the plants: a robust request's working set.
+    """
+
+    def __init__(self, sets: list[ModelSet]):
+        if not sets:
+            raise ValueError("ModelUnion needs at least one ModelSet")
+        self.sets = list(sets)
+        self.problem = sets[0].problem
+        self.lm = sets[0].lm
+
+    def __call__(self, gains) -> Models:
+        parts = [m(gains) for m in self.sets]
+        if len(parts) == 1:
+            return parts[0]
+
+        def cat(name):
+            vals = [getattr(p, name) for p in parts]
+            return None if any(v is None for v in vals) else [x for v in vals for x in v]
+
+        return Models(A=cat("A"), B_pk=cat("B_pk"), c_pk=cat("c_pk"), A_h2=cat("A_h2"),
+                      B_h2=parts[0].B_h2, C_h2=cat("C_h2"),
+                      dc_part=max(p.dc_part for p in parts),
+                      loop_peak=max(p.loop_peak for p in parts),
+                      stable=all(p.stable for p in parts), c_e3=cat("c_e3"),
+                      e3_dc=cat("e3_dc"), c_e3_h2=cat("c_e3_h2"), scenario=cat("scenario"))
 
 
 def _gramian_root(A: np.ndarray, B: np.ndarray) -> np.ndarray:

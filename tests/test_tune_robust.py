@@ -1,0 +1,227 @@
+"""Robust ``ehopt tune`` (issue 13 points 1, 2, 3, 5, 8): bad input, the pieces of the outer
+loop, the stabilising start, the API, and one short end-to-end run through the command."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ehopt import PlantParams
+from ehopt.cli import main
+from ehopt.controllers import CorrectedGains
+from ehopt.robust.spreads import SpreadSet
+from ehopt.tune import Goals, InputLimit, Problem, TrackingError, TuningProblem
+from ehopt.tune.formulation import designed_rates
+from ehopt.tune.robust import (
+    FAILED_SCORE,
+    Plant,
+    Uncertainty,
+    analysis_seed,
+    score_rows,
+    validation_seed,
+)
+from ehopt.tune.start import ESO_RATIO, capped, slowed
+from ehopt.tune.validation import epsilon
+
+SHORT = ["--duration", "0.3", "--vary", "k1,c_e1,mu", "--max-iter", "1"]
+
+
+@pytest.mark.parametrize("extra, field", [
+    (["--spread", "1.2"], "spread.bulk_modulus.relative"),
+    (["--spread", "0.2", "--validate", "0"], "--validate"),
+    (["--spread", "0.2", "--samples", "3"], "--samples"),
+    (["--validate", "10"], "--validate"),
+    (["--spread", "0.2", "--method", "nlp"], "--method"),
+    (["--spread", "-0.1"], "spread.bulk_modulus.relative"),
+])
+def test_bad_robust_input_is_one_line_exit_2_before_any_work(extra, field, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["tune", "--bound", "1e-3", "--out", str(out), *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and field in err[0], err
+    assert not out.exists()
+
+
+def test_empty_and_non_positive_spread_files_exit_2(tmp_path, capsys):
+    empty = tmp_path / "empty.toml"
+    empty.write_text("[spread]\n")
+    assert main(["tune", "--bound", "1e-3", "--spread-file", str(empty)]) == 2
+    assert "--spread-file" in capsys.readouterr().err
+    blank = tmp_path / "blank.toml"
+    blank.write_text("")
+    assert main(["tune", "--bound", "1e-3", "--spread-file", str(blank)]) == 2
+    assert capsys.readouterr().err.count("\n") == 1
+    neg = tmp_path / "neg.toml"  # a normal spread of 0.4 reaches -20 % of the mass at 3 sigma
+    neg.write_text('[spread]\nmass = { relative = 0.4, distribution = "normal" }\n')
+    assert main(["tune", "--bound", "1e-3", "--spread-file", str(neg)]) == 2
+    assert "spread.mass" in capsys.readouterr().err
+
+
+def test_box_points_are_the_montecarlo_plants():
+    spreads = SpreadSet.uniform(0.2).merged(SpreadSet.from_dict({"valve_bandwidth": 0.2,
+                                                                 "noise_pressure": 0.5}))
+    from ehopt.rig import load_params
+
+    pre = load_params("rig")
+    for i in range(3):
+        z = spreads.draws(7, i)
+        seed = int(np.random.SeedSequence([7, i, 1]).generate_state(1)[0])
+        plant, rig = Plant(tuple(z), seed).params(spreads, pre.plant, pre.rig)
+        assert plant == spreads.sample(pre.plant, 7, i)
+        assert rig == spreads.sample_rig(pre.rig, 7, i)
+    lo = spreads.apply(pre.plant, -np.ones(len(spreads.spreads)))
+    assert lo.mass == pytest.approx(0.8 * pre.plant.mass)
+
+
+def test_validation_seed_is_never_a_tuning_seed_and_epsilon():
+    for seed in range(20):
+        used = {analysis_seed(seed, r) for r in range(64)} | {seed}
+        assert validation_seed(seed) not in used
+    assert epsilon(1000) == pytest.approx(math.log(1000) / 1000)
+    assert epsilon(1000) == pytest.approx(0.006908, rel=1e-3)
+
+
+def test_score_is_the_worst_normalised_violation():
+    pb = TuningProblem.create("rbfsmeso-corrected", bound=1e-3, duration=0.1)
+    ok = {"status": "ok", "max_abs_error_m": 5e-4, "max_abs_u": 4.0}
+    big_u = {"status": "ok", "max_abs_error_m": 1e-4, "max_abs_u": 9.6}
+    failed = {"status": "failed", "max_abs_error_m": 1e-5, "max_abs_u": 1.0}
+    s = score_rows(pb, [[ok, ok], [ok, big_u], [ok, failed]])
+    assert s[0] == pytest.approx(0.5)
+    assert s[1] == pytest.approx(9.6 / 8.0)
+    assert s[2] == FAILED_SCORE
+
+
+def test_slowed_scales_every_designed_rate_by_the_factor():
+    g = CorrectedGains()
+    r0, r1 = designed_rates(g.to_dict()), designed_rates(slowed(g, 0.1).to_dict())
+    for k in r0:
+        assert r1[k] == pytest.approx(0.1 * r0[k])
+    assert slowed(g, 0.1).omega_e == pytest.approx(0.1 * g.omega_e)
+    assert slowed(g, 0.1).rho_s2 == pytest.approx(100 * g.rho_s2)
+
+
+def test_goals_compose_and_refuse_a_field_set_twice():
+    goals = TrackingError(1e-3) & InputLimit(0.7)
+    assert goals.settings() == {"bound": 1e-3, "u_margin": 0.7}
+    from ehopt.errors import InputError
+
+    with pytest.raises(InputError):
+        (goals & TrackingError(2e-3)).settings()
+    pb = Problem(goals=goals, duration=0.1).tuning_problem()
+    assert pb.bound == 1e-3 and pb.u_margin == 0.7
+    with pytest.raises(InputError):
+        Problem(goals=Goals((InputLimit(0.7),))).tuning_problem()  # no TrackingError
+
+
+def test_uncertainty_checks_its_budget():
+    from ehopt.errors import InputError
+
+    with pytest.raises(InputError):
+        Uncertainty(SpreadSet.uniform(0.2), validate=0)
+    with pytest.raises(InputError):
+        Uncertainty(SpreadSet())
+
+
+@pytest.mark.slow
+def test_model_union_is_the_worst_case_over_its_plants():
+    from dataclasses import replace
+
+    from ehopt.rig import load_params
+    from ehopt.tune.bounds import peak_bound
+    from ehopt.tune.formulation import Evaluator
+    from ehopt.tune.linear import build_linear_model
+    from ehopt.tune.models import ModelSet, ModelUnion
+    from ehopt.tune.start import slowed as slow
+
+    pre = load_params("rig")
+    pb = TuningProblem.create("rbfsmeso-corrected", bound=1e-3, plant=pre.plant, rig=pre.rig,
+                              duration=0.3, scenarios=("high-speed",))
+    g = slow(pb.start, 0.02)
+    pb = replace(pb, start=g)
+    other = pb.at(pre.plant.replace(mass=0.8 * pre.plant.mass, spool_gain=8e-5), pre.rig)
+    assert other.nominal == pre.plant and other.model == pre.plant
+    ev, lm = Evaluator(pb), build_linear_model(pb.controller, pb.rig)
+    sets = [ModelSet(q, ev(g, q), lm) for q in (pb, other)]
+    parts = [peak_bound(s(g))[0] for s in sets]
+    union = ModelUnion(sets)(g)
+    assert len(union.A) == sum(len(s(g).A) for s in sets)
+    assert peak_bound(union)[0] == pytest.approx(max(parts), rel=1e-6)
+
+
+@pytest.mark.slow
+def test_robust_cli_end_to_end_short(tmp_path, capsys):
+    """Rig preset, 0.3 s, 16 samples, 2 rounds, 16 validation plants: every output of a robust
+    run and the validation's worst plant re-running to its figure (a few minutes under load)."""
+    out = tmp_path / "t"
+    start = Path(__file__).resolve().parents[1] / "studies" / "rig_start_gains.toml"
+    code = main(["tune", "--params", "rig", "--bound", "5e-3", "--certified-bound", "0.09",
+                 "--gains", str(start),
+                 "--objective", "error", "--spread", "0.2", "--samples", "16", "--rounds", "2",
+                 "--validate", "16", "--out", str(out), "--json", *SHORT])
+    data = json.loads(capsys.readouterr().out)
+    assert code in (0, 1)
+    rb = data["robust"]
+    assert rb["rounds"] and rb["rounds"][0]["working_set_size"] == 1
+    assert {"tune_s", "analysis_s"} <= set(rb["phases_s"])
+    assert (out / "tuning.png").exists() and (out / "tuning.json").exists()
+    if code == 0:
+        v = data["validation"]
+        assert v["n"] == 16 and v["seed"] == validation_seed(0)
+        assert v["epsilon_if_no_violation"] == pytest.approx(math.log(1000) / 16)
+        assert len(v["worst"]) == 3 and (out / v["worst"][0]["params_file"]).exists()
+        from ehopt import Simulator, load_scenario
+        from ehopt.records import read_toml
+        from ehopt.rig import load_params
+
+        w = v["worst"][0]
+        p = load_params(str(out / w["params_file"]))
+        gains = CorrectedGains().replace(**read_toml(out / "gains.toml")["gains"])
+        r = Simulator("rbfsmeso-corrected", dt=1e-4, rig=p.rig).run(
+            p.plant, gains, load_scenario(w["scenario"]), nominal=p.nominal, duration=0.3,
+            rig=p.rig)
+        assert r.metrics["max_abs_error_m"] == pytest.approx(
+            w["scenarios"][w["scenario"]]["max_abs_error_m"], rel=1e-6)
+        assert (out / "claims").is_dir()
+    else:
+        assert (out / "worst-plant.toml").exists() and not (out / "gains.toml").exists()
+        assert data["worst_plant"]["command"].startswith("ehopt simulate")
+
+
+def test_plant_params_of_a_point_keep_the_nominal_model():
+    p = PlantParams()
+    spreads = SpreadSet.uniform(0.1)
+    plant, rig = Plant(tuple(np.ones(7)), 3).params(spreads, p, __import__(
+        "ehopt.rig", fromlist=["RigParams"]).RigParams())
+    assert plant.mass == pytest.approx(1.1 * p.mass) and rig.is_ideal
+
+
+def test_capped_slows_only_the_loops_above_the_cap():
+    g = CorrectedGains()
+    r0 = designed_rates(g.to_dict())
+    c = capped(g, 283.0)
+    r1 = designed_rates(c.to_dict())
+    for k in r0:
+        assert r1[k] == pytest.approx(min(r0[k], 283.0))
+    assert c.k1 == g.k1 and c.c_e1 == g.c_e1  # the e1 loop (8 1/s) was below the cap
+    assert c.omega_e == pytest.approx(min(g.omega_e, ESO_RATIO * 283.0))
+    f2 = 283.0 / r0["s2"]
+    assert c.rho_s2 == pytest.approx(g.rho_s2 / f2**2)
+
+
+@pytest.mark.slow
+def test_bench_tune_robust_short(tmp_path):
+    import subprocess
+    import sys
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_tune.py"
+    subprocess.run([sys.executable, str(script), "--robust", "--short", "--out", str(tmp_path)],
+                   check=True, timeout=1200, capture_output=True, text=True)
+    data = json.loads((tmp_path / "bench_tune_robust.json").read_text())
+    entry = data["laws"]["rbfsmeso-corrected"]
+    assert entry["tries"] and {"bound_m", "feasible", "phases_s"} <= set(entry["tries"][0])
+    assert (tmp_path / "bench_tune_robust.md").read_text().startswith("| law |")
