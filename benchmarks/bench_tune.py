@@ -152,7 +152,8 @@ def robust_bench(args) -> dict:
         report["laws"][law] = entry
         # the verifier's step-1 reduction does not cover the sigma-modified adaptive law: no
         # certificate for it, the simulated constraints only
-        certified = "sigma_f2" not in get_controller(law).default_gains().names()
+        certified = ("sigma_f2" not in get_controller(law).default_gains().names()
+                     and not args.no_certificate)
         entry["certificate_required"] = certified
 
         def goals_for(bound, certified=certified):
@@ -276,6 +277,9 @@ def main(argv=None) -> int:
     ap.add_argument("--validate", type=int, default=1000, help="robust: unseen plants")
     ap.add_argument("--start", help="robust: start gains file, or 'defaults' (the automatic "
                     "stabilising start); default studies/rig_start_gains.toml")
+    ap.add_argument("--no-certificate", action="store_true",
+                    help="robust: the simulated constraints only (the box certificate is "
+                         "reported, not required)")
     ap.add_argument("--skip-compare", action="store_true",
                     help="robust: the robust tune and its validation only")
     ap.add_argument("--compare-only", action="store_true",
