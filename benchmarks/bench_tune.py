@@ -278,8 +278,8 @@ def main(argv=None) -> int:
     ap.add_argument("--start", help="robust: start gains file, or 'defaults' (the automatic "
                     "stabilising start); default studies/rig_start_gains.toml")
     ap.add_argument("--no-certificate", action="store_true",
-                    help="robust: the simulated constraints only (the box certificate is "
-                         "reported, not required)")
+                    help="robust: the simulated constraints only (no certified-bound "
+                         "constraint, no certificate computed)")
     ap.add_argument("--skip-compare", action="store_true",
                     help="robust: the robust tune and its validation only")
     ap.add_argument("--compare-only", action="store_true",
