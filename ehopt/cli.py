@@ -1,5 +1,5 @@
 """Command-line interface: ``ehopt simulate | derive | reproduce | verify | report | tune |
-montecarlo``.
+montecarlo | identify``.
 
 Exit codes (every subcommand lists its own in ``ehopt NAME --help``): 0 success (for
 ``verify``: certified), 1 a run failed (``verify``: refuted), 2 bad input (one line on stderr,
@@ -499,6 +499,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .robust.cli import montecarlo_args  # ehopt montecarlo (ehopt/robust/cli.py)
 
     montecarlo_args(sub)
+    from .identify.cli import identify_args  # ehopt identify (ehopt/identify/cli.py)
+
+    identify_args(sub)
     return parser
 
 

@@ -1,0 +1,372 @@
+"""Fitting logs: :func:`identify` and its result, :class:`IdentifyResult`.
+
+::
+
+    from ehopt.identify import identify, load_log
+    from ehopt.rig import load_params
+
+    start = load_params("rig")
+    logs = [load_log("run/pid-high-speed.csv", start.plant, start.rig.valve_bandwidth)]
+    res = identify(logs, start)                   # the seven spread parameters + the valve's
+    res.estimates["bulk_modulus"]                 # {"value": ..., "std": ..., "unit": "Pa", ...}
+    res.plant, res.rig                            # PlantParams / RigParams with the estimates
+    res.spread_set()                              # SpreadSet: 3-sigma relative spreads
+    res.predict(load_log("other.csv", ...))       # the model on a log it was not fitted to
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError
+from ..params import PlantParams
+from ..rig.files import ParamSet
+from ..rig.params import RigParams
+from .covariance import Covariance, covariance
+from .logs import Log
+from .model import CHANNELS, RIG_FIELDS, ModelSpec, default_fields, field_unit, resolve_fields
+from .problem import Problem
+
+__all__ = ["identify", "IdentifyResult", "Prediction", "noise_prior", "MAX_FACTOR",
+           "SPREAD_CAP"]
+
+MAX_FACTOR = 100.0
+"""Besides its valid range, each fitted field stays within this factor of its start value."""
+SPREAD_CAP = 0.95
+"""Largest relative spread written to spread.toml (a spread must stay below 1)."""
+FINE_STEP = 5e-4
+"""Largest RK4 step of the model [s] (the log's row is cut into parts and steps below it)."""
+
+
+def noise_prior(log: Log) -> dict[str, float]:
+    """Noise level of each channel before the fit: the robust spread (MAD) of the third
+    differences over sqrt(20), which removes a smooth signal and keeps white noise."""
+    out = {}
+    for name, x in log.channels.items():
+        d = np.diff(x, 3)
+        mad = 1.4826 * float(np.median(np.abs(d - np.median(d))))
+        out[name] = mad / math.sqrt(20.0)
+    return out
+
+
+def _bounds(fields, plant: PlantParams, rig: RigParams) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = [], []
+    for name in fields:
+        record = rig if name in RIG_FIELDS else plant
+        meta = next(f.metadata for f in type(record).quantity_fields() if f.name == name)
+        start = float(getattr(record, name))
+        if start <= 0:
+            raise InputError(f"--params: {name}", start, "a start value > 0 to fit it (the "
+                             "estimator works with log parameters)")
+        a, b = start / MAX_FACTOR, start * MAX_FACTOR
+        if meta["lo"] is not None:
+            a = max(a, meta["lo"] * (1 + 1e-9) if meta["lo"] > 0 else a)
+        if meta["hi"] is not None:
+            b = min(b, meta["hi"] * (1 - 1e-12))
+        if name == "supply_pressure":
+            a = max(a, plant.return_pressure * 1.001)
+        lo.append(math.log(a / start))
+        hi.append(math.log(b / start))
+    return np.array(lo), np.array(hi)
+
+
+@dataclass
+class Prediction:
+    """The fitted model on a log: only its initial state fitted (parameters fixed).
+
+    ``rms`` is the RMS of measured minus model per channel [channel unit]; ``noise`` the noise
+    level of the fit; ``ratio`` = rms / noise.
+    """
+
+    log: str
+    rms: dict
+    noise: dict
+    ratio: dict
+    t: np.ndarray
+    measured: dict
+    model: dict
+    status: str
+
+
+@dataclass
+class IdentifyResult:
+    """Estimates, covariance and records of a fit (see the module docstring)."""
+
+    fields: tuple[str, ...]
+    start: ParamSet
+    theta: np.ndarray
+    covariance: Covariance
+    noise: dict
+    residual_rms: list
+    status: str
+    success: bool
+    iterations: int
+    solve_s: float
+    wall_s: float
+    compile_s: float
+    backend: str
+    logs: list
+    trajectories: list
+    initial_states: list
+    problem: Problem = field(repr=False)
+    notes: list = field(default_factory=list)
+
+    # -- estimates ------------------------------------------------------------------------------
+    def _start_value(self, name: str) -> float:
+        record = self.start.rig if name in RIG_FIELDS else self.start.plant
+        return float(getattr(record, name))
+
+    @property
+    def values(self) -> dict[str, float]:
+        return {n: self._start_value(n) * math.exp(t) for n, t in zip(self.fields, self.theta)}
+
+    @property
+    def std(self) -> dict[str, float]:
+        d = np.sqrt(np.clip(np.diag(self.covariance.theta), 0.0, None))
+        return {n: v * float(s) for (n, v), s in zip(self.values.items(), d)}
+
+    @property
+    def estimates(self) -> dict[str, dict]:
+        """Per field: ``value`` and ``std`` in the field's unit, ``unit``, ``start``,
+        ``relative_std``, ``at_bound``."""
+        lo, hi = _bounds(self.fields, self.start.plant, self.start.rig)
+        out = {}
+        std = self.std
+        for k, (name, value) in enumerate(self.values.items()):
+            out[name] = {"value": value, "std": std[name], "unit": field_unit(name),
+                         "start": self._start_value(name),
+                         "relative_std": std[name] / value if value else None,
+                         "at_bound": bool(min(self.theta[k] - lo[k], hi[k] - self.theta[k])
+                                          < 1e-6)}
+        return out
+
+    def correlations(self) -> np.ndarray:
+        return self.covariance.correlation()
+
+    @property
+    def warnings(self) -> list[str]:
+        out = list(self.covariance.warnings)
+        for name, e in self.estimates.items():
+            if e["at_bound"]:
+                out.append(f"{name} ended at its bound ({e['value']:.4g} {e['unit']}, a factor "
+                           f"{MAX_FACTOR:g} from the start or the field's valid range): it is "
+                           "not determined by these logs")
+        return out
+
+    @property
+    def plant(self) -> PlantParams:
+        changes = {n: v for n, v in self.values.items() if n not in RIG_FIELDS}
+        return self.start.plant.replace(**changes)
+
+    @property
+    def rig(self) -> RigParams:
+        changes = {n: v for n, v in self.values.items() if n in RIG_FIELDS}
+        if not self.start.rig.is_ideal:
+            if "y" in self.noise:
+                changes["noise_position"] = self.noise["y"]
+            p = [self.noise[c] for c in ("p1", "p2") if c in self.noise]
+            if p:
+                changes["noise_pressure"] = float(np.mean(p))
+        return self.start.rig.replace(**changes)
+
+    def params(self) -> ParamSet:
+        return ParamSet(self.plant, self.rig, "identified")
+
+    def params_toml(self) -> str:
+        """``[plant]`` and ``[rig]`` tables of the identified model (read by every --params)."""
+        from ..records import toml_dumps
+
+        data = {"plant": self.plant.to_dict()}
+        if not self.rig.is_ideal:
+            data["rig"] = self.rig.to_dict()
+        return ("# identified by ehopt identify from " + ", ".join(self.logs) + "\n"
+                + toml_dumps(data))
+
+    def spread_set(self):
+        """3-sigma relative spreads (uniform) of the fitted fields, as a SpreadSet."""
+        from ..robust.spreads import RIG_PARAMETERS, Spread, SpreadSet
+
+        spreads = []
+        for name, e in self.estimates.items():
+            if name in RIG_FIELDS and name not in RIG_PARAMETERS:  # pragma: no cover
+                continue
+            rel = min(3.0 * e["relative_std"], SPREAD_CAP) if e["relative_std"] is not None \
+                else SPREAD_CAP
+            spreads.append(Spread(name, rel, "uniform"))
+        return SpreadSet(tuple(spreads))
+
+    def spread_toml(self) -> str:
+        lines = ["# 3-sigma relative spreads of the identified parameters (ehopt identify)",
+                 "[spread]", 'distribution = "uniform"']
+        for s in self.spread_set().spreads:
+            capped = "  # capped: 3 sigma exceeds it" if s.relative >= SPREAD_CAP else ""
+            lines.append(f"{s.parameter} = {s.relative!r}{capped}")
+        return "\n".join(lines) + "\n"
+
+    # -- validation on another log --------------------------------------------------------------
+    def predict(self, log: Log, *, segment: int = 50) -> Prediction:
+        """The fitted model on ``log``: parameters fixed, only the log's states fitted
+        (continuity enforced, so one trajectory from a fitted initial state)."""
+        spec = self.problem.spec
+        if log.u.shape[1] != spec.parts:
+            raise InputError(f"{log.name}: u", f"{log.u.shape[1]} commands per row",
+                             f"{spec.parts}, as the fitted logs")
+        pb = Problem(spec, [log], segment=segment)
+        pb.set_data(spec.base_vector(self.start.plant, self.start.rig), self.noise)
+        w0 = pb.pack(self.theta, _fill_states(pb, self.start.plant))
+        sol = pb.solve(w0, (self.theta, self.theta))
+        traj, _, _ = pb.values(sol.w)[0]
+        rms, ratio, measured, model = {}, {}, {}, {}
+        for c, name in enumerate(CHANNELS):
+            if name in log.channels:
+                err = log.channels[name] - traj[c, :log.n]
+                rms[name] = float(np.sqrt(np.mean(err**2)))
+                ratio[name] = rms[name] / self.noise[name] if self.noise.get(name) else None
+                measured[name], model[name] = log.channels[name], traj[c, :log.n]
+        return Prediction(log.name, rms, dict(self.noise), ratio, log.t, measured, model,
+                          sol.status)
+
+    # -- records ---------------------------------------------------------------------------------
+    def to_json(self) -> dict:
+        est = self.estimates
+        return {
+            "schema": 1,
+            "logs": list(self.logs),
+            "fields": list(self.fields),
+            "estimates": est,
+            "correlations": {"fields": list(self.fields),
+                             "matrix": self.correlations().tolist()},
+            "noise": dict(self.noise),
+            "residual_rms": self.residual_rms,
+            "identifiability": {
+                "eigenvalues": self.covariance.eigenvalues.tolist(),
+                "unidentifiable": list(self.covariance.weak),
+            },
+            "warnings": self.warnings,
+            "initial_states": self.initial_states,
+            "solver": {"status": self.status, "success": self.success,
+                       "iterations": self.iterations, "solve_s": self.solve_s,
+                       "compile_s": self.compile_s, "backend": self.backend},
+            "wall_s": self.wall_s,
+            "notes": list(self.notes),
+        }
+
+
+def _fill_states(pb: Problem, plant: PlantParams) -> list[np.ndarray]:
+    states = pb.initial_states()
+    mid = 0.5 * (plant.supply_pressure + plant.return_pressure)
+    for S in states:
+        S[np.isnan(S)] = mid
+    return states
+
+
+def _noise_from_residuals(pb: Problem, w, sigma, n_free: int) -> dict[str, float]:
+    """Per channel: RMS of measured minus model over the rows, with the degrees of freedom the
+    fit took shared among the channels in proportion to their rows."""
+    rss = {c: 0.0 for c in sigma}
+    count = {c: 0 for c in sigma}
+    for lay, (traj, _, _) in zip(pb.layouts, pb.values(w)):
+        for k, name in enumerate(CHANNELS):
+            if name in sigma and name in lay.log.channels:
+                err = lay.log.channels[name] - traj[k, :lay.log.n]
+                rss[name] += float(np.sum(err**2))
+                count[name] += lay.log.n
+    total = sum(count.values())
+    out = {}
+    for name in sigma:
+        dof = count[name] - n_free * count[name] / max(total, 1)
+        out[name] = math.sqrt(rss[name] / max(dof, 1.0))
+    return out
+
+
+def identify(logs: list[Log], params: ParamSet | None = None, fields=None, *,
+             segment: int = 50, max_iter: int = 100, backend: str = "auto",
+             verbose: bool = False, continuity: str = "no-position") -> IdentifyResult:
+    """Fit plant and valve fields to one or more logs (jointly).
+
+    Parameters
+    ----------
+    logs : list of Log
+        From :func:`~ehopt.identify.load_log`; fitted jointly (shared parameters, one initial
+        state each).
+    params : ParamSet, optional
+        Start values of every field and the valve's structure (``rig.valve_order``); the
+        paper's plant with an ideal valve by default.
+    fields : str or sequence of str, optional
+        Fields to fit (``"bulk_modulus,leakage"`` or a tuple); default: the seven default spread
+        parameters, plus the valve bandwidth and damping when the rig has a valve.
+    segment : int
+        Rows per shooting segment.
+    max_iter : int
+        IPOPT iterations (per pass).
+
+    Returns
+    -------
+    IdentifyResult
+    """
+    start_time = time.perf_counter()
+    params = ParamSet(PlantParams(), RigParams()) if params is None else params
+    if not logs:
+        raise InputError("LOG", "none", "at least one log")
+    order = params.rig.valve_order
+    if fields is None:
+        fields = default_fields(order)
+    elif isinstance(fields, str):
+        fields = resolve_fields(fields, order)
+    else:
+        fields = resolve_fields(",".join(fields), order)
+    parts = {log.u.shape[1] for log in logs}
+    if len(parts) != 1:
+        raise InputError("LOG", f"commands per row {sorted(parts)}",
+                         "logs of one kind (all ehopt simulate rig logs of one rate, or all "
+                         "plain logs)")
+    m = parts.pop()
+    step = max(log.step for log in logs)
+    steps = max(1, math.ceil(step / (m * FINE_STEP) - 1e-9))
+    spec = ModelSpec(tuple(fields), order, parts=m, steps=steps)
+    lo, hi = _bounds(spec.fit, params.plant, params.rig)
+    pb = Problem(spec, logs, segment=segment, backend=backend, continuity=continuity)
+    base = spec.base_vector(params.plant, params.rig)
+    priors = [noise_prior(log) for log in logs]
+    sigma = {c: float(np.median([p[c] for p in priors if c in p]))
+             for c in CHANNELS if any(c in p for p in priors)}
+    for c, s in list(sigma.items()):
+        if not s > 0:
+            raise InputError(f"LOG: column {c}", "a channel without noise",
+                             "measured data (its third differences are all zero)")
+    pb.set_data(base, sigma)
+    w0 = pb.pack(np.zeros(len(spec.fit)), _fill_states(pb, params.plant))
+    sol = pb.solve(w0, (lo, hi), max_iter=max_iter, verbose=verbose)
+    iterations, solve_s = sol.iterations, sol.solve_s
+    n_free = pb.n_w - pb.n_g
+    noise = _noise_from_residuals(pb, sol.w, sigma, n_free)
+    notes = []
+    if max(max(noise[c] / sigma[c], sigma[c] / noise[c]) for c in sigma) > 1.25:
+        notes.append("refitted with the noise levels of the first fit's residuals")
+        pb.set_data(base, noise)
+        sol = pb.solve(sol.w, (lo, hi), max_iter=max_iter, verbose=verbose)
+        iterations += sol.iterations
+        solve_s += sol.solve_s
+        noise = _noise_from_residuals(pb, sol.w, noise, n_free)
+    pb.set_data(base, noise)
+    cov = covariance(pb, sol.w, spec.fit)
+    rms, trajectories, x0 = [], [], []
+    for lay, (traj, _, _) in zip(pb.layouts, pb.values(sol.w)):
+        log = lay.log
+        rms.append({"log": log.name, **{name: float(np.sqrt(np.mean(
+            (log.channels[name] - traj[k, :log.n]) ** 2)))
+            for k, name in enumerate(CHANNELS) if name in log.channels}})
+        trajectories.append(traj[:, :log.n])
+        x0.append({"log": log.name,
+                   **{n: float(v) for n, v in zip(spec.state_names, traj[:, 0])}})
+    return IdentifyResult(
+        fields=spec.fit, start=params, theta=sol.theta, covariance=cov, noise=noise,
+        residual_rms=rms, status=sol.status, success=sol.success, iterations=iterations,
+        solve_s=solve_s, wall_s=time.perf_counter() - start_time, compile_s=pb.compile_s,
+        backend=pb.backend_detail, logs=[log.name for log in logs], trajectories=trajectories,
+        initial_states=x0, problem=pb, notes=notes + [log.note for log in logs],
+    )
