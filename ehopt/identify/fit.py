@@ -113,6 +113,8 @@ class IdentifyResult:
     trajectories: list
     initial_states: list
     problem: Problem = field(repr=False)
+    w: np.ndarray = field(default=None, repr=False)
+    objective: float = float("nan")
     notes: list = field(default_factory=list)
 
     # -- estimates ------------------------------------------------------------------------------
@@ -208,14 +210,16 @@ class IdentifyResult:
         return "\n".join(lines) + "\n"
 
     # -- validation on another log --------------------------------------------------------------
-    def predict(self, log: Log, *, segment: int = 50) -> Prediction:
-        """The fitted model on ``log``: parameters fixed, only the log's states fitted
-        (continuity enforced, so one trajectory from a fitted initial state)."""
+    def predict(self, log: Log, *, segment: int = 50, continuity: str | None = None) -> Prediction:
+        """The fitted model on ``log``: parameters fixed, only the log's node states fitted,
+        with the fit's continuity (default) or ``"all"``: one trajectory from a fitted initial
+        state over the whole log."""
         spec = self.problem.spec
         if log.u.shape[1] != spec.parts:
             raise InputError(f"{log.name}: u", f"{log.u.shape[1]} commands per row",
                              f"{spec.parts}, as the fitted logs")
-        pb = Problem(spec, [log], segment=segment)
+        pb = Problem(spec, [log], segment=segment,
+                     continuity=self.problem.continuity if continuity is None else continuity)
         pb.set_data(spec.base_vector(self.start.plant, self.start.rig), self.noise)
         w0 = pb.pack(self.theta, _fill_states(pb, self.start.plant))
         sol = pb.solve(w0, (self.theta, self.theta))
@@ -250,6 +254,7 @@ class IdentifyResult:
             "initial_states": self.initial_states,
             "solver": {"status": self.status, "success": self.success,
                        "iterations": self.iterations, "solve_s": self.solve_s,
+                       "objective": self.objective,
                        "compile_s": self.compile_s, "backend": self.backend},
             "wall_s": self.wall_s,
             "notes": list(self.notes),
@@ -340,8 +345,22 @@ def identify(logs: list[Log], params: ParamSet | None = None, fields=None, *,
                              "measured data (its third differences are all zero)")
     pb.set_data(base, sigma)
     w0 = pb.pack(np.zeros(len(spec.fit)), _fill_states(pb, params.plant))
-    sol = pb.solve(w0, (lo, hi), max_iter=max_iter, verbose=verbose)
-    iterations, solve_s = sol.iterations, sol.solve_s
+    # the states first, the parameters held at their start: the parameters' first step then
+    # starts from a trajectory that fits the data, not from finite-difference guesses (without
+    # it, the valve's bandwidth and damping can run off to another minimum on short logs)
+    # then the plant's fields with the valve held, then everything: the valve's bandwidth and
+    # damping are the least determined (a closed-loop log mostly fixes its lag 2 zeta / w) and
+    # would otherwise run off to another minimum while the plant's fields are still far
+    zero = np.zeros(len(spec.fit))
+    valve = np.array([f in RIG_FIELDS for f in spec.fit])
+    stages = [(zero, zero)]
+    if valve.any() and not valve.all():
+        stages.append((np.where(valve, 0.0, lo), np.where(valve, 0.0, hi)))
+    stages.append((lo, hi))
+    w, iterations, solve_s = w0, 0, 0.0
+    for bounds in stages:
+        sol = pb.solve(w, bounds, max_iter=max_iter, verbose=verbose)
+        w, iterations, solve_s = sol.w, iterations + sol.iterations, solve_s + sol.solve_s
     n_free = pb.n_w - pb.n_g
     noise = _noise_from_residuals(pb, sol.w, sigma, n_free)
     notes = []
@@ -368,5 +387,6 @@ def identify(logs: list[Log], params: ParamSet | None = None, fields=None, *,
         residual_rms=rms, status=sol.status, success=sol.success, iterations=iterations,
         solve_s=solve_s, wall_s=time.perf_counter() - start_time, compile_s=pb.compile_s,
         backend=pb.backend_detail, logs=[log.name for log in logs], trajectories=trajectories,
-        initial_states=x0, problem=pb, notes=notes + [log.note for log in logs],
+        initial_states=x0, problem=pb, w=sol.w, objective=pb.objective(sol.w),
+        notes=notes + [log.note for log in logs],
     )

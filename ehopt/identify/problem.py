@@ -348,6 +348,8 @@ class Problem:
         opts = {
             "grad_f": cbs["grad_f"], "jac_g": cbs["jac_g"], "hess_lag": cbs["hess_lag"],
             "print_time": False, "calc_lam_p": False, "calc_lam_x": False,
+            # a trial step can leave the model's domain (NaN): IPOPT backtracks, no need to warn
+            "show_eval_warnings": False,
             "ipopt": {"print_level": 5 if verbose else 0, "sb": "yes", "max_iter": max_iter,
                       # Gauss-Newton's linear tail: stop once the objective (chi^2 / 2) stops
                       # moving (relative 1e-10; a change of 1 is one standard deviation)
