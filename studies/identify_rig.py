@@ -36,30 +36,15 @@ import json
 import time
 from pathlib import Path
 
-import numpy as np
-
 from ehopt.cli import main as ehopt
 from ehopt.identify import identify, load_log
-from ehopt.identify.model import default_fields
 from ehopt.identify.output import write_result
+from ehopt.identify.truth import moved_params
 from ehopt.outputs import write_json
 from ehopt.records import atomic_write_text, toml_dumps
 from ehopt.rig import load_params
 
 START_GAINS = Path(__file__).with_name("rig_start_gains.toml")
-
-
-def truth_params(seed: int, reach: float):
-    """The rig preset with the identified fields moved by seeded factors in [1-reach, 1+reach]."""
-    start = load_params("rig")
-    rng = np.random.default_rng(seed)
-    fields = default_fields(start.rig.valve_order)
-    factors = {f: float(1.0 + reach * (2.0 * rng.random() - 1.0)) for f in fields}
-    plant = start.plant.replace(**{f: getattr(start.plant, f) * k for f, k in factors.items()
-                                   if hasattr(start.plant, f)})
-    rig = start.rig.replace(**{f: getattr(start.rig, f) * k for f, k in factors.items()
-                               if not hasattr(start.plant, f)})
-    return start, plant, rig, factors
 
 
 def _run(args: list[str]) -> None:
@@ -78,7 +63,9 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     duration = 2.0 if a.short else 20.0
-    start, plant, rig, factors = truth_params(a.seed, 0.08 if a.short else 0.15)
+    start = load_params("rig")
+    truth, factors = moved_params(start, a.seed, 0.08 if a.short else 0.15)
+    plant, rig = truth.plant, truth.rig
     truth_file = out / "truth.toml"
     atomic_write_text(truth_file, "# study truth: rig preset with moved parameters\n"
                       + toml_dumps({"plant": plant.to_dict(), "rig": rig.to_dict()}))

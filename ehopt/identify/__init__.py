@@ -4,16 +4,20 @@
 * :func:`identify` fits plant and valve fields to one or more logs by multiple-shooting least
   squares (IPOPT, exact AD) and returns an :class:`IdentifyResult`: estimates with standard
   deviations, covariance and correlations, noise levels, the identified ``params`` and
-  ``spread_set`` records, and ``predict`` for a log it was not fitted to;
+  ``spread_set`` records;
+* :func:`predict` runs a model (e.g. the identified ``params.toml``) on a log it was not fitted
+  to;
 * :func:`design_input` writes an excitation command checked on the nominal plant.
 
 Heavy imports (scipy, matplotlib) happen inside the functions that need them.
 """
 
-from .fit import IdentifyResult, Prediction, identify
+from .fit import IdentifyResult, identify
 from .logs import COLUMNS, Log, load_log, log_from_arrays
+from .predict import Prediction, predict
 
-__all__ = ["identify", "IdentifyResult", "Prediction", "load_log", "log_from_arrays", "Log",
+__all__ = ["identify", "IdentifyResult", "Prediction", "predict", "load_log", "log_from_arrays",
+           "Log",
            "COLUMNS", "design_input"]
 
 

@@ -29,17 +29,16 @@ from ..rig.params import RigParams
 from .covariance import Covariance, covariance
 from .logs import Log
 from .model import CHANNELS, RIG_FIELDS, ModelSpec, default_fields, field_unit, resolve_fields
+from .predict import Prediction, fill_states, predict, steps_for
 from .problem import Problem
 
-__all__ = ["identify", "IdentifyResult", "Prediction", "noise_prior", "MAX_FACTOR",
+__all__ = ["identify", "IdentifyResult", "noise_prior", "MAX_FACTOR",
            "SPREAD_CAP"]
 
 MAX_FACTOR = 100.0
 """Besides its valid range, each fitted field stays within this factor of its start value."""
 SPREAD_CAP = 0.95
 """Largest relative spread written to spread.toml (a spread must stay below 1)."""
-FINE_STEP = 5e-4
-"""Largest RK4 step of the model [s] (the log's row is cut into parts and steps below it)."""
 
 
 def noise_prior(log: Log) -> dict[str, float]:
@@ -72,24 +71,6 @@ def _bounds(fields, plant: PlantParams, rig: RigParams) -> tuple[np.ndarray, np.
         lo.append(math.log(a / start))
         hi.append(math.log(b / start))
     return np.array(lo), np.array(hi)
-
-
-@dataclass
-class Prediction:
-    """The fitted model on a log: only its initial state fitted (parameters fixed).
-
-    ``rms`` is the RMS of measured minus model per channel [channel unit]; ``noise`` the noise
-    level of the fit; ``ratio`` = rms / noise.
-    """
-
-    log: str
-    rms: dict
-    noise: dict
-    ratio: dict
-    t: np.ndarray
-    measured: dict
-    model: dict
-    status: str
 
 
 @dataclass
@@ -211,28 +192,10 @@ class IdentifyResult:
 
     # -- validation on another log --------------------------------------------------------------
     def predict(self, log: Log, *, segment: int = 50, continuity: str | None = None) -> Prediction:
-        """The fitted model on ``log``: parameters fixed, only the log's node states fitted,
-        with the fit's continuity (default) or ``"all"``: one trajectory from a fitted initial
-        state over the whole log."""
-        spec = self.problem.spec
-        if log.u.shape[1] != spec.parts:
-            raise InputError(f"{log.name}: u", f"{log.u.shape[1]} commands per row",
-                             f"{spec.parts}, as the fitted logs")
-        pb = Problem(spec, [log], segment=segment,
-                     continuity=self.problem.continuity if continuity is None else continuity)
-        pb.set_data(spec.base_vector(self.start.plant, self.start.rig), self.noise)
-        w0 = pb.pack(self.theta, _fill_states(pb, self.start.plant))
-        sol = pb.solve(w0, (self.theta, self.theta))
-        traj, _, _ = pb.values(sol.w)[0]
-        rms, ratio, measured, model = {}, {}, {}, {}
-        for c, name in enumerate(CHANNELS):
-            if name in log.channels:
-                err = log.channels[name] - traj[c, :log.n]
-                rms[name] = float(np.sqrt(np.mean(err**2)))
-                ratio[name] = rms[name] / self.noise[name] if self.noise.get(name) else None
-                measured[name], model[name] = log.channels[name], traj[c, :log.n]
-        return Prediction(log.name, rms, dict(self.noise), ratio, log.t, measured, model,
-                          sol.status)
+        """The identified model on ``log`` (:func:`ehopt.identify.predict.predict`), with the
+        fit's continuity by default."""
+        return predict(log, self.params(), self.noise, segment=segment,
+                       continuity=self.problem.continuity if continuity is None else continuity)
 
     # -- records ---------------------------------------------------------------------------------
     def to_json(self) -> dict:
@@ -259,14 +222,6 @@ class IdentifyResult:
             "wall_s": self.wall_s,
             "notes": list(self.notes),
         }
-
-
-def _fill_states(pb: Problem, plant: PlantParams) -> list[np.ndarray]:
-    states = pb.initial_states()
-    mid = 0.5 * (plant.supply_pressure + plant.return_pressure)
-    for S in states:
-        S[np.isnan(S)] = mid
-    return states
 
 
 def _noise_from_residuals(pb: Problem, w, sigma, n_free: int) -> dict[str, float]:
@@ -331,7 +286,7 @@ def identify(logs: list[Log], params: ParamSet | None = None, fields=None, *,
                          "plain logs)")
     m = parts.pop()
     step = max(log.step for log in logs)
-    steps = max(1, math.ceil(step / (m * FINE_STEP) - 1e-9))
+    steps = steps_for(step, m)
     spec = ModelSpec(tuple(fields), order, parts=m, steps=steps)
     lo, hi = _bounds(spec.fit, params.plant, params.rig)
     pb = Problem(spec, logs, segment=segment, backend=backend, continuity=continuity)
@@ -344,23 +299,19 @@ def identify(logs: list[Log], params: ParamSet | None = None, fields=None, *,
             raise InputError(f"LOG: column {c}", "a channel without noise",
                              "measured data (its third differences are all zero)")
     pb.set_data(base, sigma)
-    w0 = pb.pack(np.zeros(len(spec.fit)), _fill_states(pb, params.plant))
-    # the states first, the parameters held at their start: the parameters' first step then
-    # starts from a trajectory that fits the data, not from finite-difference guesses (without
-    # it, the valve's bandwidth and damping can run off to another minimum on short logs)
-    # then the plant's fields with the valve held, then everything: the valve's bandwidth and
-    # damping are the least determined (a closed-loop log mostly fixes its lag 2 zeta / w) and
-    # would otherwise run off to another minimum while the plant's fields are still far
-    zero = np.zeros(len(spec.fit))
-    valve = np.array([f in RIG_FIELDS for f in spec.fit])
-    stages = [(zero, zero)]
-    if valve.any() and not valve.all():
-        stages.append((np.where(valve, 0.0, lo), np.where(valve, 0.0, hi)))
-    stages.append((lo, hi))
-    w, iterations, solve_s = w0, 0, 0.0
-    for bounds in stages:
-        sol = pb.solve(w, bounds, max_iter=max_iter, verbose=verbose)
-        w, iterations, solve_s = sol.w, iterations + sol.iterations, solve_s + sol.solve_s
+    # the states first, with the parameters at their start, on the model without parameters
+    # (its sensitivities are a third of the cost): the parameters' first step then starts from
+    # a trajectory that fits the data, not from finite-difference guesses of v and the spool
+    pre = Problem(ModelSpec((), order, parts=m, steps=steps), logs, segment=segment,
+                  backend=backend, continuity=continuity)
+    pre.set_data(base, sigma)
+    none = np.zeros(0)
+    sol = pre.solve(pre.pack(none, fill_states(pre, params.plant)), (none, none),
+                    max_iter=max_iter, verbose=verbose)
+    iterations, solve_s = sol.iterations, sol.solve_s
+    sol = pb.solve(pb.pack(np.zeros(len(spec.fit)), sol.states), (lo, hi), max_iter=max_iter,
+                   verbose=verbose)
+    iterations, solve_s = iterations + sol.iterations, solve_s + sol.solve_s
     n_free = pb.n_w - pb.n_g
     noise = _noise_from_residuals(pb, sol.w, sigma, n_free)
     notes = []
