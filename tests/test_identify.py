@@ -264,7 +264,7 @@ def test_unidentifiable_parameter_is_named(synthetic):
 def test_cli_writes_a_result_set_the_other_commands_accept(tmp_path, synthetic):
     from ehopt.robust.spreads import SpreadSet
 
-    log = _write_csv(tmp_path / "log.csv", synthetic[0])
+    log = _write_csv(tmp_path / "log.csv", synthetic[1])  # the shorter one
     out = tmp_path / "id"
     assert main(["identify", str(log), "--fit", FIELDS, "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == sorted(
@@ -325,3 +325,13 @@ def test_identify_rig_study_short(tmp_path):
     assert data["fit"]["status"].startswith("Solve")
     assert data["chain"]["montecarlo"]["counts"]["failed"] == 0
     assert math.isfinite(data["chain"]["true_plant_max_abs_error_m"])
+
+
+@pytest.mark.slow
+def test_identify_benchmark_short(tmp_path):
+    subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_identify.py"), "--out",
+                    str(tmp_path), "--short"], check=True, capture_output=True, text=True)
+    data = json.loads((tmp_path / "bench_identify.json").read_text())
+    assert set(data["targets"]) == {"two_percent", "seven_within_3_sigma", "under_60_s",
+                                    "validation_within_2x_noise"}
+    assert (tmp_path / "bench_identify.md").exists()

@@ -36,6 +36,9 @@ from .model import CHANNELS, ModelSpec, row_step
 
 __all__ = ["Problem", "Solution", "segment_rows", "CONTINUITY"]
 
+THREADS = 2
+"""Threads that evaluate a log's segments (CasADi ``map`` with ``thread`` parallelisation)."""
+
 CONTINUITY = ("no-position", "all", "none")
 """Which states are continuous from segment to segment: all but the position (default: the
 position restarts at each node, see docs/identify.md), all, or none (independent segments)."""
@@ -140,8 +143,9 @@ class Problem:
         for log in self.logs:
             n_seg, k = segment_rows(log.n, segment)
             lay = _LogLayout(log, n_seg, k, off)
-            lay.val = val.mapaccum("id_seg_val", k, 1).map(n_seg)
-            lay.acc = acc.fold(k).map(n_seg)
+            # segments are independent: two threads (the machine's cores) share them
+            lay.val = val.mapaccum("id_seg_val", k, 1).map(n_seg, "thread", THREADS)
+            lay.acc = acc.fold(k).map(n_seg, "thread", THREADS)
             self.layouts.append(lay)
             off += self.nx * n_seg
         self.n_w = off
@@ -338,7 +342,7 @@ class Problem:
         return out
 
     def solve(self, w0: np.ndarray, bounds: tuple[np.ndarray, np.ndarray], *,
-              max_iter: int = 100, tol: float = 1e-8, obj_change: float = 1e-10,
+              max_iter: int = 100, tol: float = 1e-8, obj_change: float = 1e-8,
               verbose: bool = False) -> Solution:
         """Run IPOPT from ``w0``; ``bounds`` are the log-parameter bounds (fixed: lo == hi)."""
         lo = np.full(self.n_w, -np.inf)
@@ -352,7 +356,8 @@ class Problem:
             "show_eval_warnings": False,
             "ipopt": {"print_level": 5 if verbose else 0, "sb": "yes", "max_iter": max_iter,
                       # Gauss-Newton's linear tail: stop once the objective (chi^2 / 2) stops
-                      # moving (relative 1e-10; a change of 1 is one standard deviation)
+                      # moving (relative 1e-8: on a 20 s log 3e-4, where a change of 1 is one
+                      # standard deviation)
                       "tol": tol, "acceptable_tol": 1e10, "acceptable_iter": 2,
                       "acceptable_obj_change_tol": obj_change,
                       "acceptable_constr_viol_tol": 1e-8,
@@ -428,7 +433,7 @@ class _Callback(ca.Callback):
         return self._outs[i][1]
 
     def eval(self, arg):
-        return self._fn(*[np.asarray(a) for a in arg])
+        return self._fn(*[a.full() for a in arg])  # DM.full(): no element-wise conversion
 
     # IPOPT's interface builds the Lagrangian's gradient from a reverse derivative of the nlp
     def has_reverse(self, nadj):
