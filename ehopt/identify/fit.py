@@ -243,6 +243,44 @@ def _noise_from_residuals(pb: Problem, w, sigma, n_free: int) -> dict[str, float
     return out
 
 
+WINDOWS = (4, 1.0)
+"""Coarse stage of a long fit: this many windows of this many seconds per log (logs shorter
+than three times their total are fitted in one stage)."""
+
+
+def _windows(log: Log) -> list[Log]:
+    count, seconds = WINDOWS
+    rows = int(round(seconds * log.rate))
+    if log.n < 3 * count * rows:
+        return []
+    starts = np.linspace(0, log.n - rows, count).astype(int)
+    return [log.window(int(s), int(s) + rows) for s in starts]
+
+
+def _staged(pb: Problem, pre_spec: ModelSpec, logs, base, sigma, theta0, bounds, opts,
+            max_iter, verbose):
+    """States first, with the parameters held at ``theta0``, on the model without parameters
+    (its sensitivities cost a third): the parameters' first step then starts from a trajectory
+    that fits the data, not from finite-difference guesses of v and the spool. Then all."""
+    pb.set_data(base, sigma)
+    held = base.copy()
+    nplant = len(PlantParams.names())
+    names = PlantParams.names() + RigParams.names()
+    for j, name in enumerate(pb.spec.fit):
+        held[names.index(name)] *= math.exp(theta0[j])
+    pre = Problem(pre_spec, logs, **opts)
+    pre.set_data(held, sigma)
+    none = np.zeros(0)
+    guess = fill_states(pre, _plant_of(held, nplant))
+    first = pre.solve(pre.pack(none, guess), (none, none), max_iter=max_iter, verbose=verbose)
+    sol = pb.solve(pb.pack(theta0, first.states), bounds, max_iter=max_iter, verbose=verbose)
+    return sol, first.iterations + sol.iterations, first.solve_s + sol.solve_s
+
+
+def _plant_of(vector, n: int) -> PlantParams:
+    return PlantParams(**dict(zip(PlantParams.names(), (float(v) for v in vector[:n]))))
+
+
 def identify(logs: list[Log], params: ParamSet | None = None, fields=None, *,
              segment: int = 50, max_iter: int = 100, backend: str = "auto",
              verbose: bool = False, continuity: str = "no-position") -> IdentifyResult:
@@ -298,20 +336,21 @@ def identify(logs: list[Log], params: ParamSet | None = None, fields=None, *,
         if not s > 0:
             raise InputError(f"LOG: column {c}", "a channel without noise",
                              "measured data (its third differences are all zero)")
-    pb.set_data(base, sigma)
-    # the states first, with the parameters at their start, on the model without parameters
-    # (its sensitivities are a third of the cost): the parameters' first step then starts from
-    # a trajectory that fits the data, not from finite-difference guesses of v and the spool
-    pre = Problem(ModelSpec((), order, parts=m, steps=steps), logs, segment=segment,
-                  backend=backend, continuity=continuity)
-    pre.set_data(base, sigma)
-    none = np.zeros(0)
-    sol = pre.solve(pre.pack(none, fill_states(pre, params.plant)), (none, none),
-                    max_iter=max_iter, verbose=verbose)
-    iterations, solve_s = sol.iterations, sol.solve_s
-    sol = pb.solve(pb.pack(np.zeros(len(spec.fit)), sol.states), (lo, hi), max_iter=max_iter,
-                   verbose=verbose)
-    iterations, solve_s = iterations + sol.iterations, solve_s + sol.solve_s
+    opts = {"segment": segment, "backend": backend, "continuity": continuity}
+    pre_spec = ModelSpec((), order, parts=m, steps=steps)
+    theta0 = np.zeros(len(spec.fit))
+    iterations, solve_s = 0, 0.0
+    windows = [w for log in logs for w in _windows(log)]
+    if windows:
+        # coarse to fine: the parameters first from a few windows of the logs (a fifth of the
+        # rows), so that the expensive passes over whole logs start near the solution
+        sub = Problem(spec, windows, **opts)
+        sol, k, t = _staged(sub, pre_spec, windows, base, sigma, theta0, (lo, hi), opts,
+                            max_iter, verbose)
+        theta0, iterations, solve_s = np.clip(sol.theta, lo, hi), k, t
+    sol, k, t = _staged(pb, pre_spec, logs, base, sigma, theta0, (lo, hi), opts, max_iter,
+                        verbose)
+    iterations, solve_s = iterations + k, solve_s + t
     n_free = pb.n_w - pb.n_g
     noise = _noise_from_residuals(pb, sol.w, sigma, n_free)
     notes = []
