@@ -9,20 +9,17 @@
   to;
 * :func:`design_input` writes an excitation command checked on the nominal plant.
 
-Heavy imports (scipy, matplotlib) happen inside the functions that need them.
+Names are imported on first use (:mod:`ehopt.lazy`), so building the command line imports
+neither CasADi nor numpy; heavy imports (scipy, matplotlib) happen inside the functions.
 """
 
-from .fit import IdentifyResult, identify
-from .logs import COLUMNS, Log, load_log, log_from_arrays
-from .predict import Prediction, predict
+from ..lazy import exports
 
 __all__ = ["identify", "IdentifyResult", "Prediction", "predict", "load_log", "log_from_arrays",
-           "Log",
-           "COLUMNS", "design_input"]
+           "Log", "COLUMNS", "design_input"]
 
-
-def design_input(*args, **kwargs):
-    """See :func:`ehopt.identify.excitation.design_input`."""
-    from .excitation import design_input as _design
-
-    return _design(*args, **kwargs)
+__getattr__, __dir__ = exports(__name__, {
+    "identify": ".fit", "IdentifyResult": ".fit", "Prediction": ".predict",
+    "predict": ".predict", "load_log": ".logs", "log_from_arrays": ".logs", "Log": ".logs",
+    "COLUMNS": ".logs", "design_input": ".excitation",
+})
