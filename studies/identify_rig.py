@@ -18,14 +18,15 @@ Usage::
    position residual RMS against the noise level; with the position re-anchored at every segment
    (as in the fit) and as one trajectory over the whole log (the harder test; its drift is the
    random walk of the controller samples a 1 kHz log does not record, docs/identify.md).
-5. **Chain.** ``ehopt tune`` (``rbfsmeso-corrected``, lmi, ``--bound 6e-3``, start gains
-   ``studies/rig_start_gains.toml``) on the *identified* params: nominal tuning, since robust
-   tuning on a spread (issue 13) is not on main yet; its gains come with a certified ultimate
-   bound. ``ehopt montecarlo --spread-file`` on the identified spread with those gains; and the
-   same gains simulated on the *true* plant (which no step saw).
+5. **Chain.** ``ehopt tune`` (``rbfsmeso-corrected``, lmi, ``--bound 6e-3``, then 1.5e-2 if
+   the tuner finds 6 mm infeasible, start gains ``studies/rig_start_gains.toml``) on the
+   *identified* params: nominal tuning, since robust tuning on a spread (issue 13) is not on
+   main yet; its gains come with a certified ultimate bound (if no bound works, the start gains
+   go on, and the JSON says so). ``ehopt montecarlo --spread-file`` on the identified spread
+   with those gains; and the same gains simulated on the *true* plant (which no step saw).
 
 Writes ``identify_rig.json``, ``identify_rig.md`` and the commands' own folders
-(``log-fit/``, ``log-validation/``, ``identified/``, ``tuned/``, ``montecarlo/``,
+(``log-fit/``, ``log-validation/``, ``identified/``, ``tuned-BOUND/``, ``montecarlo/``,
 ``truth-run/``). ``--short``: 2 s logs, a 2 s tuning horizon and 8 Monte Carlo samples (tests).
 """
 
@@ -45,12 +46,15 @@ from ehopt.records import atomic_write_text, toml_dumps
 from ehopt.rig import load_params
 
 START_GAINS = Path(__file__).with_name("rig_start_gains.toml")
+BOUNDS = (6e-3, 1.5e-2)
+"""Bounds tried in turn for ``ehopt tune`` (max |e1| [m], simulated and certified)."""
 
 
-def _run(args: list[str]) -> None:
+def _run(args: list[str], allowed=(0,)) -> int:
     code = ehopt(args)
-    if code not in (0,):
+    if code not in allowed:
         raise SystemExit(f"ehopt {' '.join(args)} exited {code}")
+    return code
 
 
 def main(argv=None) -> int:
@@ -102,18 +106,27 @@ def main(argv=None) -> int:
 
     # 5. the chain on the identified model
     tune_dur = dur if a.short else []
-    _run(["tune", "--controller", "rbfsmeso-corrected", "--bound", "6e-3", "--method", "lmi",
-          "--params", str(out / "identified" / "params.toml"), "--gains", str(START_GAINS),
-          *tune_dur, "--out", str(out / "tuned")])
-    tuned = json.loads((out / "tuned" / "tuning.json").read_text())
+    attempts = []
+    gains = START_GAINS
+    tuned = {}
+    for bound in BOUNDS:  # the README's 6 mm first; a looser bound if the tuner finds it infeasible
+        code = _run(["tune", "--controller", "rbfsmeso-corrected", "--bound", f"{bound:g}",
+                     "--method", "lmi", "--params", str(out / "identified" / "params.toml"),
+                     "--gains", str(START_GAINS), *tune_dur,
+                     "--out", str(out / f"tuned-{bound:g}")], allowed=(0, 1))
+        attempts.append({"bound_m": bound, "exit_code": code})
+        if code == 0:
+            tuned = json.loads((out / f"tuned-{bound:g}" / "tuning.json").read_text())
+            gains = out / f"tuned-{bound:g}" / "gains.toml"
+            break
     n_mc = 8 if a.short else 64
     _run(["montecarlo", "--controller", "rbfsmeso-corrected", "--gains",
-          str(out / "tuned" / "gains.toml"), "--params", str(out / "identified" / "params.toml"),
+          str(gains), "--params", str(out / "identified" / "params.toml"),
           "--spread-file", str(out / "identified" / "spread.toml"), "--n", str(n_mc),
           "--scenario", "high-speed", *dur, "--out", str(out / "montecarlo")])
     mc = json.loads((out / "montecarlo" / "montecarlo.json").read_text())
     _run(["simulate", "--params", str(truth_file), "--controller", "rbfsmeso-corrected",
-          "--gains", str(out / "tuned" / "gains.toml"), "--scenario", "high-speed", *dur,
+          "--gains", str(gains), "--scenario", "high-speed", *dur,
           "--out", str(out / "truth-run")])
     truth_run = json.loads((out / "truth-run" / "rbfsmeso-corrected-high-speed.json").read_text())
 
@@ -127,7 +140,9 @@ def main(argv=None) -> int:
         "chain": {
             "robust_tuning": "pending (issue 13: tune --spread-file is not on main); nominal "
                              "ehopt tune on the identified params",
-            "tune_bound_m": 6e-3,
+            "tune_attempts": attempts,
+            "tune_bound_m": attempts[-1]["bound_m"] if tuned else None,
+            "gains_file": str(gains),
             "tune_certified_bound_m": tuned.get("certified_bound_m"),
             "tune_status": tuned.get("status"),
             "tuned_gains": tuned.get("gains"),
@@ -166,8 +181,12 @@ def _markdown(s: dict) -> str:
     c = s["chain"]
     mc = c["montecarlo"]["max_abs_error_m"]
     cb = c["tune_certified_bound_m"]
-    lines += ["", f"Chain: {c['robust_tuning']}. Tuned gains certified bound "
-              f"{'none' if cb is None else f'{1e3 * cb:.4g} mm'} (bound 6 mm); Monte Carlo on "
+    tb = c["tune_bound_m"]
+    tried = ", ".join(f"{1e3 * t['bound_m']:g} mm: exit {t['exit_code']}"
+                      for t in c["tune_attempts"])
+    lines += ["", f"Chain: {c['robust_tuning']}. Tune attempts ({tried}); gains used "
+              f"{c['gains_file']}; certified bound {'none' if cb is None else f'{1e3 * cb:.4g} mm'}"
+              f" (bound {'-' if tb is None else f'{1e3 * tb:g} mm'}); Monte Carlo on "
               f"the identified spread ({c['montecarlo']['n']} plants, "
               f"{c['montecarlo']['counts']['failed']} failed): max |e1| median "
               f"{1e3 * mc['median']:.4g} mm, max {1e3 * mc['max']:.4g} mm; on the true plant "
