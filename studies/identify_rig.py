@@ -18,16 +18,18 @@ Usage::
    position residual RMS against the noise level; with the position re-anchored at every segment
    (as in the fit) and as one trajectory over the whole log (the harder test; its drift is the
    random walk of the controller samples a 1 kHz log does not record, docs/identify.md).
-5. **Chain.** ``ehopt tune`` (``rbfsmeso-corrected``, lmi, ``--bound 6e-3``, then 1.5e-2 if
-   the tuner finds 6 mm infeasible, start gains ``studies/rig_start_gains.toml``) on the
-   *identified* params: nominal tuning, since robust tuning on a spread (issue 13) is not on
-   main yet; its gains come with a certified ultimate bound (if no bound works, the start gains
-   go on, and the JSON says so). ``ehopt montecarlo --spread-file`` on the identified spread
-   with those gains; and the same gains simulated on the *true* plant (which no step saw).
+5. **Chain.** Robust ``ehopt tune`` (``rbfsmeso-corrected``, lmi, ``--bound 6e-3``, then 1.5e-2
+   if the tuner finds 6 mm infeasible, start gains ``studies/rig_start_gains.toml``) on the
+   *identified* params over the *identified* spread (``--spread-file``: the working set, the
+   search of the box, validation on fresh plants, the bound certified over the parameter box);
+   if no bound works, the start gains go on, and the JSON says so. ``ehopt montecarlo
+   --spread-file`` on the identified spread with those gains; and the same gains simulated on
+   the *true* plant (which no step saw).
 
 Writes ``identify_rig.json``, ``identify_rig.md`` and the commands' own folders
 (``log-fit/``, ``log-validation/``, ``identified/``, ``tuned-BOUND/``, ``montecarlo/``,
-``truth-run/``). ``--short``: 2 s logs, a 2 s tuning horizon and 8 Monte Carlo samples (tests).
+``truth-run/``). ``--short``: 2 s logs, a 2 s tuning horizon, one robust round on 8 plants, 16
+validation plants and 8 Monte Carlo samples (tests).
 """
 
 from __future__ import annotations
@@ -106,6 +108,8 @@ def main(argv=None) -> int:
 
     # 5. the chain on the identified model
     tune_dur = dur if a.short else []
+    robust = (["--samples", "8", "--validate", "16", "--rounds", "1"] if a.short
+              else ["--samples", "64", "--validate", "200", "--rounds", "3"])
     attempts = []
     gains = START_GAINS
     tuned = {}
@@ -113,6 +117,7 @@ def main(argv=None) -> int:
         code = _run(["tune", "--controller", "rbfsmeso-corrected", "--bound", f"{bound:g}",
                      "--method", "lmi", "--params", str(out / "identified" / "params.toml"),
                      "--gains", str(START_GAINS), *tune_dur,
+                     "--spread-file", str(out / "identified" / "spread.toml"), *robust,
                      "--out", str(out / f"tuned-{bound:g}")], allowed=(0, 1))
         attempts.append({"bound_m": bound, "exit_code": code})
         if code == 0:
@@ -138,8 +143,8 @@ def main(argv=None) -> int:
         "prediction": {"log": val.name, "segments": {"rms": pred.rms, "ratio": pred.ratio},
                        "one_trajectory": {"rms": pred_all.rms, "ratio": pred_all.ratio}},
         "chain": {
-            "robust_tuning": "pending (issue 13: tune --spread-file is not on main); nominal "
-                             "ehopt tune on the identified params",
+            "robust_tuning": "ehopt tune --spread-file on the identified spread",
+            "tune_validation": tuned.get("validation"),
             "tune_attempts": attempts,
             "tune_bound_m": attempts[-1]["bound_m"] if tuned else None,
             "gains_file": str(gains),

@@ -325,6 +325,10 @@ def test_identify_rig_study_short(tmp_path):
     assert data["fit"]["status"].startswith("Solve")
     assert data["chain"]["montecarlo"]["counts"]["failed"] == 0
     assert math.isfinite(data["chain"]["true_plant_max_abs_error_m"])
+    # the chain's tune is robust: over the identified spread, with its rounds recorded
+    first = data["chain"]["tune_attempts"][0]["bound_m"]
+    tuning = json.loads((tmp_path / f"tuned-{first:g}" / "tuning.json").read_text())
+    assert tuning["robust"]["rounds"], tuning.get("robust")
 
 
 @pytest.mark.slow
