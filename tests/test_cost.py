@@ -85,3 +85,43 @@ def test_status_lines_off_a_terminal_on_long_jobs_only():
     bar.update(10)
     bar.close()
     assert short.getvalue() == ""
+
+
+def test_a_huge_robust_tune_is_refused_before_any_work(capsys, tmp_path, monkeypatch):
+    import ehopt.tune.start as start
+
+    def never(*a, **k):  # nothing may be built or run before the estimate
+        raise AssertionError("work started before the job estimate")
+
+    monkeypatch.setattr(start, "stabilising_start", never)
+    out = tmp_path / "t"
+    code = main(["tune", "--params", "rig", "--bound", "6e-3", "--spread", "0.2",
+                 "--validate", "100000000", "--out", str(out)])
+    line, = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and not out.exists()
+    assert line.startswith("ehopt: --validate: got 100000000, expected a job within 1 h")
+    assert "2e+08 runs" in line and "days on" in line and line.endswith("pass --force to run it")
+
+
+def test_tune_estimates_count_the_rounds_and_the_validation():
+    import argparse
+
+    from ehopt.tune import cli
+
+    ap = argparse.ArgumentParser()
+    cli.add_parser(ap.add_subparsers())
+
+    def plan(*extra):
+        args = ap.parse_args(["tune", "--params", "rig", "--bound", "6e-3", *extra])
+        problem = cli._problem(args)
+        return cli.estimate(problem, cli._uncertainty(args, problem))
+
+    nominal = plan()
+    assert nominal.runs == cli.FINE_EVALUATIONS * 2  # both scenarios
+    robust = plan("--spread", "0.2", "--samples", "16", "--rounds", "2", "--validate", "100",
+                  "--workers", "1")
+    refine = 3  # Uncertainty's default
+    assert robust.runs == 2 * (cli.FINE_EVALUATIONS + 2 * (16 + refine) + (2 + 3) + 100)
+    assert robust.seconds > nominal.seconds
+    assert plan("--spread", "0.2", "--validate", "2000", "--workers", "1").seconds > \
+        plan("--spread", "0.2", "--validate", "1000", "--workers", "1").seconds

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -86,6 +87,8 @@ def add_parser(sub) -> None:
                         "cover, e.g. rbfsmeso-adaptive)")
     p.add_argument("--out", type=Path, metavar="DIR", help="write gains.toml, tuning.json, PNG")
     p.add_argument("--json", action="store_true", help="print tuning.json's content")
+    p.add_argument("--force", action="store_true",
+                   help="run a job estimated above the budget (1 h, 2 GB) anyway")
     p.set_defaults(func=run_command)
 
 
@@ -134,6 +137,55 @@ def _check_budget(problem) -> None:
                  force_option=None)
 
 
+FINE_EVALUATIONS = 4
+"""Fine-grid evaluations of every scenario in a nominal tune's estimate: the start and up to
+three outer runs' results (:func:`ehopt.tune.run.tune`; the NLP's windows are not counted)."""
+
+
+BYTES_PER_PLANT = 400
+"""Memory kept per batched plant of a robust tune [bytes]: its figures, sampled parameters and
+status (as ``ehopt montecarlo``'s per-sample estimate)."""
+
+
+def estimate(problem, unc, *, force: bool = False):
+    """Run time and memory of the tune (:func:`ehopt.runplan.plan_job`), before anything is built.
+
+    Counted: :data:`FINE_EVALUATIONS` single fine-grid runs per scenario; for a robust tune also,
+    per scenario, every round's batched analysis (``samples`` plants plus ``refine`` refined ones),
+    the working set's single runs (one plant more each round) and the batched validation. Solver
+    and certificate times are not counted, so the estimate is a lower bound.
+
+    Raises
+    ------
+    InputError
+        The job is above the budget and ``force`` is not set (one line with the estimate).
+    """
+    from ..runplan import plan_job, run_seconds
+
+    rig = not problem.rig.is_ideal
+    n_scen = len(problem.scenarios)
+    steps = sum(math.ceil((problem.duration or sc.duration) / problem.dt - 1e-9)
+                for sc in problem.scenarios) // max(n_scen, 1)
+    single = run_seconds(problem.controller, rig, "single", steps)
+    batch = run_seconds(problem.controller, rig, "batch", steps)
+    runs_single = FINE_EVALUATIONS * n_scen
+    runs_batch, workers, field, value = 0, 1, "--bound", problem.bound
+    if unc is not None:
+        analysis = unc.rounds * (unc.samples + unc.refine) * n_scen
+        validation = unc.validate * n_scen
+        runs_single += sum(range(2, unc.rounds + 2)) * n_scen  # the working set grows by one
+        runs_batch = analysis + validation
+        workers = unc.workers or os.cpu_count() or 1
+        field, value = (("--validate", unc.validate) if validation >= analysis
+                        else ("--samples", unc.samples))
+    runs = runs_single + runs_batch
+    # the single runs go one after the other (fixed_s); the batches share the workers
+    return plan_job(runs=runs, steps=runs * steps, step_seconds=runs_batch * batch,
+                    workers=workers, fixed_s=runs_single * single,
+                    bytes_estimate=runs_batch * BYTES_PER_PLANT, force=force, field=field,
+                    value=value)
+
+
 def _uncertainty(args, problem):
     """The robust request (None without --spread/--spread-file), checked before any work."""
     from ..robust.spreads import SpreadSet
@@ -177,6 +229,7 @@ def run_command(args) -> int:
     problem = _problem(args)
     unc = _uncertainty(args, problem)
     out = check_output_dir(args.out) if args.out is not None else None
+    estimate(problem, unc, force=args.force)
     opts = {} if args.max_iter is None else {"max_iter": args.max_iter}
     if unc is not None:
         from .outer import robust_problem
