@@ -225,3 +225,29 @@ def test_bench_tune_robust_short(tmp_path):
     entry = data["laws"]["rbfsmeso-corrected"]
     assert entry["tries"] and {"bound_m", "feasible", "phases_s"} <= set(entry["tries"][0])
     assert (tmp_path / "bench_tune_robust.md").read_text().startswith("| law |")
+
+
+def test_set_start_caps_the_round_start_until_every_plant_works(monkeypatch):
+    """A robust round's start is slowed only as far as the hardest plant of the set needs."""
+    import ehopt.tune.start as st
+    from ehopt.tune.formulation import loop_bandwidth
+
+    g = CorrectedGains()
+    bw = loop_bandwidth(g)
+    # plant 0 works at any rate, plant 1 only below a fifth of the start's fastest loop
+    limits = {0: math.inf, 1: 0.2 * bw}
+    working = [type("P", (), {"k": k, "controller": "rbfsmeso-corrected"})() for k in limits]
+    monkeypatch.setattr(st, "replace", lambda pb, start: pb)
+    monkeypatch.setattr(st, "start_works",
+                        lambda pb, gains, ev, lm: (loop_bandwidth(gains) <= limits[pb.k], {}))
+    out, rep = st.set_start(working, g, evaluator=None, lm=object())
+    assert rep.changed and loop_bandwidth(out) <= 0.2 * bw
+    # the largest cap of the halving sequence that works: one more halving was not needed
+    assert loop_bandwidth(out) > 0.1 * bw
+    assert designed_rates(out.to_dict())["e1"] == pytest.approx(designed_rates(g.to_dict())["e1"])
+    limits[1] = math.inf
+    same, rep = st.set_start(working, g, evaluator=None, lm=object())
+    assert same == g and not rep.changed
+    limits[1] = 0.0  # nothing works: the start is kept and the report says so
+    same, rep = st.set_start(working, g, evaluator=None, lm=object())
+    assert same == g and not rep.changed and "no loop-rate cap" in rep.message

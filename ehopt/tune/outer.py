@@ -18,6 +18,7 @@ from .certify import worst as worst_bound
 from .formulation import Evaluator, TuningProblem
 from .robust import Plant, PlantRunner, Uncertainty, analyse
 from .run import Infeasible, TuningOutcome, certify_set, tune
+from .start import _with_start, set_start
 from .validation import Validation, validate
 
 __all__ = ["RobustOutcome", "RobustInfeasible", "robust_tune", "robust_problem", "cert_noise"]
@@ -136,17 +137,25 @@ def robust_tune(problem: TuningProblem, unc: Uncertainty, method: str = "lmi", *
     for r in range(unc.rounds):
         t0 = time.perf_counter()
         say("tune", f"round {r + 1}/{unc.rounds}: tuning on {len(working)} plant(s)")
+        start_certs = None if robust.outcome is None else robust.outcome.certified_after
+        round_start = None
+        if r > 0:
+            # the LMI route cannot step from gains whose runs fail on a plant just added
+            g, rep = set_start(working, current.start, ev)
+            round_start = rep.message
+            if rep.changed:
+                say("tune", rep.message)
+                current, start_certs = _with_start(current, g), None
         try:
             out = tune(current, method, working=[replace(pb, start=current.start)
                                                  for pb in working],
                        progress=progress, solver_options=solver_options, evaluator=ev,
                        cert_noise=noise, certify_options=copts,
-                       start_certificates=None if robust.outcome is None
-                       else robust.outcome.certified_after)
+                       start_certificates=start_certs)
         except Infeasible as exc:
             phases["tune_s"] += time.perf_counter() - t0
             rounds.append({"round": r, "working_set_size": len(working), "feasible": False,
-                           "binding_constraint": exc.binding[0],
+                           "binding_constraint": exc.binding[0], "round_start": round_start,
                            "tune_s": time.perf_counter() - t0})
             robust.outcome, robust.wall_s = exc.outcome, time.perf_counter() - clock
             raise RobustInfeasible(exc.binding, exc.outcome, robust,
@@ -169,6 +178,7 @@ def robust_tune(problem: TuningProblem, unc: Uncertainty, method: str = "lmi", *
         added = _diverse(an, viol, labels, unc.add)
         rounds.append({
             "round": r, "working_set_size": len(working), "feasible": True,
+            "round_start": round_start,
             "simulated_max_abs_error_m": max(e.max_abs_error_m for evs in out.working_after
                                              for e in evs),
             "certified_bound_m": out.certified_bound_m,

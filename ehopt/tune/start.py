@@ -27,7 +27,7 @@ from .formulation import (
 from .linear import build_linear_model
 from .models import ModelSet
 
-__all__ = ["StartReport", "start_works", "stabilising_start", "slowed", "capped"]
+__all__ = ["StartReport", "start_works", "stabilising_start", "slowed", "capped", "set_start"]
 
 MAX_HALVINGS = 8
 SATURATED = 0.999
@@ -131,3 +131,40 @@ def stabilising_start(problem: TuningProblem, evaluator: Evaluator | None = None
     msg = (f"start: no loop-rate cap down to {cap * 2:.3g} 1/s gave a stable linearised loop "
            f"with passing runs; tuning from the given gains")
     return problem, StartReport(False, 1.0, tries, msg)
+
+
+def set_start(working: list[TuningProblem], gains, evaluator: Evaluator,
+              lm=None) -> tuple[object, StartReport]:
+    """``gains`` slowed (as :func:`stabilising_start`, by loop-rate caps halved from the
+    fastest rate) until they work on every plant of a robust round's working set.
+
+    The LMI route steps from frozen models along the start's runs: on a plant where those runs
+    fail (a chamber pressure out of range, a limit cycle) there is no trajectory to linearise
+    at, and the solve returns the start unchanged. A round that adds such plants is therefore
+    started from the previous gains capped until every run of the set completes below the input
+    limit and the linearised loop is stable on each plant; gains that already work are kept.
+    """
+    lm = lm or build_linear_model(working[0].controller, working[0].rig)
+
+    def works(g):
+        oks = [start_works(replace(pb, start=g), g, lambda x, pb=pb: evaluator(x, pb), lm)
+               for pb in working]
+        return all(ok for ok, _ in oks), [info for _, info in oks]
+
+    ok, infos = works(gains)
+    tries = [{"factor": 1.0, "plants": infos}]
+    if ok:
+        return gains, StartReport(False, 1.0, tries, "round start used as given")
+    bw = loop_bandwidth(gains)
+    cap = 0.9 * bw
+    for _ in range(MAX_HALVINGS):
+        g = capped(gains, cap)
+        ok, infos = works(g)
+        tries.append({"cap_rad_s": cap, "gains": g.to_dict(), "plants": infos})
+        if ok:
+            return g, StartReport(True, cap / bw, tries,
+                                  f"round start: the previous gains fail on a plant of the set; "
+                                  f"every loop faster than {cap:.3g} 1/s slowed onto it")
+        cap *= 0.5
+    return gains, StartReport(False, 1.0, tries, "round start: no loop-rate cap made the gains "
+                                                 "work on every plant of the set; used as given")
