@@ -176,6 +176,8 @@ def test_predicted_bound_unrounded_is_smooth_and_below_the_rounded():
     (["tune", "--bound", "1e-5", "--method", "gradient"], "--method"),
     (["tune", "--bound", "1e-5", "--vary", "zeta"], "--vary"),
     (["tune", "--bound", "1e-5", "--duration", "0"], "--duration"),
+    (["tune", "--bound", "1e-5", "--input-limit", "1.2"], "--input-limit"),
+    (["tune", "--bound", "1e-5", "--input-limit", "0"], "--input-limit"),
 ])
 def test_cli_bad_input_is_one_line_exit_2(argv, field, capsys):
     assert main(argv) == 2

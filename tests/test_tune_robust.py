@@ -251,3 +251,16 @@ def test_set_start_caps_the_round_start_until_every_plant_works(monkeypatch):
     limits[1] = 0.0  # nothing works: the start is kept and the report says so
     same, rep = st.set_start(working, g, evaluator=None, lm=object())
     assert same == g and not rep.changed and "no loop-rate cap" in rep.message
+
+
+
+def test_input_limit_option_sets_the_u_constraint():
+    import argparse
+
+    from ehopt.tune.cli import _problem, add_parser
+
+    sub = argparse.ArgumentParser().add_subparsers()
+    add_parser(sub)
+    parse = sub.choices["tune"].parse_args
+    assert _problem(parse(["--bound", "5e-3", "--input-limit", "0.95"])).u_margin == 0.95
+    assert _problem(parse(["--bound", "5e-3"])).u_margin == 0.8

@@ -60,6 +60,9 @@ def add_parser(sub) -> None:
     p.add_argument("--valve-bandwidth", type=float, metavar="HZ",
                    help="servo-valve bandwidth [Hz]: loop crossover <= half of it "
                         "(default: the rig's valve; none for an ideal valve)")
+    p.add_argument("--input-limit", type=float, metavar="F", default=None,
+                   help="max |u| <= F u_max on every run, 0 < F <= 1 (default 0.8; the API's "
+                        "InputLimit)")
     p.add_argument("--duration", type=float, metavar="S",
                    help="simulated time per scenario [s] (default: the scenario's own)")
     p.add_argument("--max-iter", type=int, default=None, metavar="N",
@@ -104,6 +107,9 @@ def _problem(args):
         if v is not None and not (math.isfinite(v) and v > 0):
             unit = "s" if name == "duration" else "Hz"
             raise InputError(f"--{name.replace('_', '-')}", v, f"a finite number > 0 {unit}")
+    f = args.input_limit
+    if f is not None and not (math.isfinite(f) and 0 < f <= 1):
+        raise InputError("--input-limit", f, "a fraction of u_max in (0, 1]")
     if args.max_iter is not None and args.max_iter < 1:
         raise InputError("--max-iter", args.max_iter, "a whole number >= 1")
     controller, start = _controller_and_gains(args.controller, args.gains)
@@ -116,6 +122,7 @@ def _problem(args):
         bound=args.bound, objective=args.objective, vary=args.vary, start=start,
         plant=params.plant, rig=params.rig, valve_bandwidth=wv, duration=args.duration,
         certified_max=args.certified_bound, require_certificate=not args.no_certificate,
+        **({} if f is None else {"u_margin": f}),
     )
     _check_budget(problem)
     return problem
