@@ -17,7 +17,7 @@ import numpy as np
 
 from .batch import METRICS
 from .montecarlo import MonteCarloResult
-from .plantfile import write_plant_file
+from .plantfile import rerun_command, write_plant_file
 
 __all__ = ["check_out_dir", "summary", "write_result", "UNITS"]
 
@@ -57,15 +57,8 @@ def _finite(value):
 
 def _rerun_command(res: MonteCarloResult, params_file: str, gains_file: str | None) -> str:
     spec = res.spec
-    cmd = (f"ehopt simulate --controller {spec.controller} --scenario {spec.scenario.name} "
-           f"--params {params_file}")
-    if gains_file:
-        cmd += f" --gains {gains_file}"
-    if spec.dt is not None:
-        cmd += f" --dt {spec.dt!r}"
-    if spec.duration is not None:
-        cmd += f" --duration {spec.duration!r}"
-    return cmd
+    return rerun_command(spec.controller, spec.scenario.name, params_file, gains_file,
+                         dt=spec.dt, duration=spec.duration)
 
 
 def _rig_info(res: MonteCarloResult) -> dict | None:

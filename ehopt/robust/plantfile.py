@@ -27,3 +27,16 @@ def write_plant_file(path: str | os.PathLike, plant: PlantParams, nominal: Plant
     text = head + toml_dumps(body)
     atomic_write_text(path, text)
     return text
+
+
+def rerun_command(controller: str, scenario: str, params_file: str, gains_file: str | None = None,
+                  *, dt: float | None = None, duration: float | None = None) -> str:
+    """The ``ehopt simulate`` line that re-runs a plant written by :func:`write_plant_file`."""
+    cmd = f"ehopt simulate --controller {controller} --scenario {scenario} --params {params_file}"
+    if gains_file:
+        cmd += f" --gains {gains_file}"
+    if dt is not None:
+        cmd += f" --dt {dt!r}"
+    if duration is not None:
+        cmd += f" --duration {duration!r}"
+    return cmd

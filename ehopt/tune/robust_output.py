@@ -13,7 +13,7 @@ import sys
 import time
 
 from ..outputs import ResultFolder, dumps_json, provenance, write_json
-from ..robust.plantfile import write_plant_file
+from ..robust.plantfile import rerun_command, write_plant_file
 from .outer import RobustInfeasible, plant_summary, robust_tune
 from .validation import BETA, epsilon
 
@@ -23,13 +23,8 @@ EXIT_INFEASIBLE = 1
 
 
 def _rerun(problem, scenario: str, params_file: str, gains_file: str | None) -> str:
-    cmd = (f"ehopt simulate --controller {problem.controller} --scenario {scenario} "
-           f"--params {params_file}")
-    if gains_file:
-        cmd += f" --gains {gains_file}"
-    if problem.duration is not None:
-        cmd += f" --duration {problem.duration!r}"
-    return cmd
+    return rerun_command(problem.controller, scenario, params_file, gains_file,
+                         duration=problem.duration)
 
 
 def robust_json(robust, start=None) -> dict:
