@@ -1,7 +1,7 @@
 """Robustness at scale: uncertain true plants, batched simulation and Monte Carlo studies.
 
 * :mod:`~ehopt.robust.spreads`: relative spreads of the true plant's parameters (data);
-* :mod:`~ehopt.robust.kernel`, :mod:`~ehopt.robust.ccode`: the batched, vectorised C kernel;
+* :mod:`~ehopt.robust.kernel`, :mod:`~ehopt.robust.cemit`: the batched, vectorised C kernel;
 * :mod:`~ehopt.robust.batch`: :class:`BatchSimulator`, many plants per compiled call;
 * :mod:`~ehopt.robust.montecarlo`: sampling, workers (processes or Dask), quantiles and outputs.
 

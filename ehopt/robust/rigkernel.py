@@ -16,7 +16,7 @@ from __future__ import annotations
 import casadi as ca
 
 from ..params import PlantParams
-from .ccode import lane_body
+from .cemit import lane_body
 from .kernel import Kernel, _stage_times, compile_source, simd_declarations
 
 __all__ = ["build_rig_kernel"]
