@@ -133,6 +133,8 @@ def table():
 def test_every_supported_operation_is_in_the_test_table():
     assert set(_cases()) == {n[3:] for n in cemit.supported_operations()} - {"ASSIGN"}
     for name, f in _cases().items():  # each case exercises the op it is named after
+        if name == "TWICE" and tuple(map(int, ca.__version__.split(".")[:2])) < (3, 8):
+            continue  # CasADi 3.6-3.7 write 2 * x as OP_MUL by a constant, never OP_TWICE
         assert name in _ops(f), (name, _ops(f))
 
 
@@ -191,10 +193,14 @@ def test_loop_like_expressions_shared_inputs_and_cos_as_sin():
 def test_unsupported_operation_is_refused_by_name():
     x = ca.SX.sym("x")
     inner = ca.Function("inner", [x], [x ** 2])
-    called = ca.Function("outer", [x], [inner.call([x], False, True)[0]])
-    assert "CALL" in _ops(called)
-    with pytest.raises(cemit.UnsupportedOperation, match="OP_CALL .*'outer'"):
-        cemit.lane_body(called, ["X"], ["R"], [True])
+    try:
+        called = ca.Function("outer", [x], [inner.call([x], False, True)[0]])
+    except RuntimeError:  # CasADi < 3.7: "Call-nodes only possible in MX expressions"
+        called = None
+    if called is not None:
+        assert "CALL" in _ops(called)
+        with pytest.raises(cemit.UnsupportedOperation, match="OP_CALL .*'outer'"):
+            cemit.lane_body(called, ["X"], ["R"], [True])
     f = ca.Function("g", [x], [ca.erfinv(x)])
     with pytest.raises(cemit.UnsupportedOperation, match="OP_ERFINV"):
         cemit.lane_body(f, ["X"], ["R"], [True])
