@@ -234,3 +234,11 @@ def test_montecarlo_falls_back_when_an_operation_is_not_supported(monkeypatch, c
     assert data["backend"].endswith("(no batched kernel, one call per run)")
     assert "OP_ADD" in data["fallback_reason"] and data["counts"] == {"ok": 2, "failed": 0}
     assert "OP_ADD" in out.err and "running each sample through the ordinary Simulator" in out.err
+
+
+def test_sparse_inputs_and_outputs_use_dense_positions():
+    c = ca.SX.sym("c", ca.Sparsity.triplet(3, 1, [0, 2], [0, 0]))  # nonzeros at rows 0 and 2
+    f = ca.Function("s", [c], [ca.vertcat(c[2], ca.SX(1, 1), c[0])])
+    body = cemit.lane_body(f, ["C"], ["R"], [False], out_lanes=False)
+    assert "C[2]" in body and "C[1]" not in body
+    assert "R[1]=0.;" in body and "R[0]=" in body and "R[2]=" in body

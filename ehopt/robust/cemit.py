@@ -17,9 +17,10 @@ with regular expressions, which any change of CasADi's code layout would have br
 instruction list is the same algorithm CasADi's own code generator and virtual machine walk.
 
 The C is the one CasADi's generator writes for the same Function (same operations, same order,
-constants printed alike with 17 significant digits, so the numbers are those of CasADi's C),
-except where vectorisation needs otherwise, all only visible for non-finite numbers or signed
-zeros:
+same register names, constants printed alike: exact, 17 significant digits; on CasADi 3.8 the
+kernels are byte for byte those of the previous emitter), except a constant -0, which CasADi's
+generator prints as ``0.`` and this emitter as ``-0.`` (the value CasADi evaluates with), and
+where vectorisation needs otherwise, all only visible for non-finite numbers or signed zeros:
 
 * ``fmin``/``fmax`` are the comparisons ``x < y ? x : y`` / ``x > y ? x : y`` (which vectorise;
   libm's ``fmin`` ignores a NaN operand, the comparison returns ``y`` when either is NaN; on a tie
