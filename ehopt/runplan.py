@@ -17,7 +17,9 @@ plant's stroke. Commands such as ``simulate``, ``tune`` or ``montecarlo`` call t
 divided among its workers, plus a stated fixed part; its memory is what it keeps per run. A
 job estimated above :data:`MAX_JOB_SECONDS` or :data:`MAX_JOB_BYTES` is refused unless
 ``force``, in one line with the estimate (``ehopt montecarlo``, ``reproduce``, ``report``).
-The constants are measured by ``benchmarks/bench_cost.py`` (after compiling).
+The constants are measured by ``benchmarks/bench_cost.py`` (after compiling). ``ehopt
+identify`` counts IPOPT iterations instead of runs (:data:`IDENTIFY_ITER_S`,
+:data:`IDENTIFY_ROW_STEP_S`, ... ; :mod:`ehopt.identify.cost`), measured by the same benchmark.
 """
 
 from __future__ import annotations
@@ -46,6 +48,14 @@ __all__ = [
     "cost_class",
     "run_seconds",
     "plan_job",
+    "IDENTIFY_ITER_S",
+    "IDENTIFY_ROW_STEP_S",
+    "IDENTIFY_ROW_S",
+    "IDENTIFY_FIXED_S",
+    "IDENTIFY_BYTES_PER_ROW",
+    "IDENTIFY_BYTES_PER_CELL",
+    "DESIGN_ROW_S",
+    "DESIGN_BYTES_PER_ROW",
 ]
 
 DT_FLOOR_S = 1e-9
@@ -91,6 +101,34 @@ RUN_COST_S = {
 }
 """Fixed wall time of one run [s] besides its steps (packing, chunk calls, checks; issue 17
 point 2), same keys and source as :data:`STEP_COST_S`."""
+
+
+IDENTIFY_ITER_S = 0.2
+"""Fixed wall time of one IPOPT iteration of ``ehopt identify`` [s] (callbacks, the sparse
+KKT solve), besides :data:`IDENTIFY_ROW_STEP_S` per RK4 step of the log rows it covers."""
+IDENTIFY_ROW_STEP_S = 9e-5
+"""Wall time per RK4 step of a log row per IPOPT iteration [s]: the rows' values, sensitivities
+and Gauss-Newton blocks, line-search trials included. The larger of two measurements (rig
+logs, second-order valve, all nine default fields: 15 states and parameters, fewer cost no
+more): IPOPT held at 15 iterations gave 2.6e-5 s plus 0.19 s per iteration, the real command's
+fits of 2 s and 8 s logs 8.4e-5 s (no fixed part)."""
+IDENTIFY_ROW_S = 3e-3
+"""Wall time per log row spent once besides the iterations [s]: reading the CSV, building the
+problem, the covariance and the outputs (the plot) (measured 2.7e-3 s)."""
+IDENTIFY_FIXED_S = 5.0
+"""Wall time of a fit besides its rows and iterations [s]: imports, plotting set-up (4.7 s)."""
+IDENTIFY_BYTES_PER_ROW = 3200.0
+"""Peak memory of a fit per log row [bytes] at ``--segment 50`` (CSV read, arrays, blocks,
+IPOPT; measured 3.1e3), the interpreter's ~140 MB not counted."""
+IDENTIFY_BYTES_PER_CELL = 110.0
+"""Peak memory of reading a CSV log per cell [bytes] (Python strings before the array; 102)."""
+DESIGN_ROW_S = 1.2e-4
+"""Wall time of ``ehopt identify --design-input`` per command sample [s] (up to 8 open-loop
+simulations, the CSV and the plot; measured 1.1e-4)."""
+DESIGN_BYTES_PER_ROW = 800.0
+"""Peak memory of ``--design-input`` per command sample [bytes] (the multisine's components;
+measured 755). The IDENTIFY_* and DESIGN_* figures come from ``benchmarks/bench_cost.py``
+(its identify case) on the shared 2-core machine at load 8-11, as the others."""
 
 
 def run_seconds(controller: str, rig: bool, engine: str, steps: int) -> float:
@@ -142,7 +180,8 @@ class JobPlan:
 
 def plan_job(*, runs: int, steps: int, step_seconds: float, workers: int = 1,
              fixed_s: float = 0.0, bytes_estimate: float = 0.0, force: bool = False,
-             field: str, value) -> JobPlan:
+             field: str, value, detail: str | None = None,
+             hint: str = "pass --force to run it") -> JobPlan:
     """Estimate a job and refuse it beyond the budget unless ``force``.
 
     Parameters
@@ -161,6 +200,10 @@ def plan_job(*, runs: int, steps: int, step_seconds: float, workers: int = 1,
         Accept a job above :data:`MAX_JOB_SECONDS` or :data:`MAX_JOB_BYTES`.
     field, value
         The option and value the message names (``--n``, 100000000).
+    detail : str, optional
+        The estimate as the message gives it (default: :meth:`JobPlan.describe`).
+    hint : str
+        The message's end (what to shrink, ``--force``).
 
     Raises
     ------
@@ -172,8 +215,8 @@ def plan_job(*, runs: int, steps: int, step_seconds: float, workers: int = 1,
     plan = JobPlan(int(runs), int(steps), seconds, float(bytes_estimate), workers)
     if not force and (seconds > MAX_JOB_SECONDS or bytes_estimate > MAX_JOB_BYTES):
         raise InputError(field, value, f"a job within {human_seconds(MAX_JOB_SECONDS)} and "
-                         f"{human_bytes(MAX_JOB_BYTES)} (estimated {plan.describe()}); pass "
-                         "--force to run it")
+                         f"{human_bytes(MAX_JOB_BYTES)} (estimated "
+                         f"{plan.describe() if detail is None else detail}); {hint}")
     return plan
 
 

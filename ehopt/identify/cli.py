@@ -55,12 +55,16 @@ def identify_args(sub) -> None:
                    help="--design-input: command sample rate [Hz]")
     p.add_argument("--seed", type=int, default=0, metavar="K",
                    help="--design-input: seed of the phases / sequence")
+    p.add_argument("--force", action="store_true",
+                   help="run even when the estimate is above the budget (1 h, 2 GB): a fit's "
+                        "bound is every pass at --max-iter iterations (docs/identify.md)")
     p.set_defaults(func=cmd_identify)
 
 
 def _design(args) -> int:
     from ..outputs import check_output_dir
     from ..rig import load_params
+    from .cost import check_design
     from .excitation import SIGNALS, design_input, write_design
 
     if args.logs:
@@ -78,6 +82,7 @@ def _design(args) -> int:
     if args.seed < 0:
         raise InputError("--seed", args.seed, "a whole number >= 0")
     out = check_output_dir(args.out)
+    check_design(args.duration, args.rate, force=args.force)
     params = load_params(args.params)
     design = design_input(args.duration, params, signal=args.signal, rate=args.rate,
                           seed=args.seed)
@@ -103,6 +108,7 @@ def cmd_identify(args) -> int:
         return _design(args)
     from ..outputs import check_output_dir
     from ..rig import load_params
+    from .cost import FitStatus, check_files, check_logs
     from .fit import identify
     from .logs import load_log
     from .model import resolve_fields
@@ -120,9 +126,19 @@ def cmd_identify(args) -> int:
     out = check_output_dir(args.out) if args.out is not None else None
     params = load_params(args.params)
     fields = resolve_fields(args.fit, params.rig.valve_order)
+    budget = {"segment": args.segment, "max_iter": args.max_iter, "force": args.force}
+    check_files(args.logs, **budget)  # from the files' sizes: before parsing a huge log
     bandwidth = params.rig.valve_bandwidth if params.rig.valve_order else None
     logs = [load_log(path, params.plant, bandwidth) for path in args.logs]
-    res = identify(logs, params, fields, segment=args.segment, max_iter=args.max_iter)
+    cost = check_logs(logs, args.logs, **budget)  # exact, before the problem is compiled
+    if cost.seconds > 60 or args.force:
+        print(f"ehopt identify: estimated {cost.describe()}", file=sys.stderr, flush=True)
+    status = FitStatus(cost)
+    try:
+        res = identify(logs, params, fields, segment=args.segment, max_iter=args.max_iter,
+                       status=status)
+    finally:
+        status.close()
     if out is not None:
         data = write_result(res, out, command_args={"logs": list(args.logs),
                                                     "fit": list(fields)})

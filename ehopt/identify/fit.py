@@ -258,7 +258,7 @@ def _windows(log: Log) -> list[Log]:
 
 
 def _staged(pb: Problem, pre_spec: ModelSpec, logs, base, sigma, theta0, bounds, opts,
-            max_iter, verbose):
+            max_iter, verbose, status=None):
     """States first, with the parameters held at ``theta0``, on the model without parameters
     (its sensitivities cost a third): the parameters' first step then starts from a trajectory
     that fits the data, not from finite-difference guesses of v and the spool. Then all."""
@@ -272,8 +272,10 @@ def _staged(pb: Problem, pre_spec: ModelSpec, logs, base, sigma, theta0, bounds,
     pre.set_data(held, sigma)
     none = np.zeros(0)
     guess = fill_states(pre, _plant_of(held, nplant))
-    first = pre.solve(pre.pack(none, guess), (none, none), max_iter=max_iter, verbose=verbose)
-    sol = pb.solve(pb.pack(theta0, first.states), bounds, max_iter=max_iter, verbose=verbose)
+    first = pre.solve(pre.pack(none, guess), (none, none), max_iter=max_iter, verbose=verbose,
+                      progress=status)
+    sol = pb.solve(pb.pack(theta0, first.states), bounds, max_iter=max_iter, verbose=verbose,
+                   progress=status)
     return sol, first.iterations + sol.iterations, first.solve_s + sol.solve_s
 
 
@@ -283,7 +285,8 @@ def _plant_of(vector, n: int) -> PlantParams:
 
 def identify(logs: list[Log], params: ParamSet | None = None, fields=None, *,
              segment: int = 50, max_iter: int = 100, backend: str = "auto",
-             verbose: bool = False, continuity: str = "no-position") -> IdentifyResult:
+             verbose: bool = False, continuity: str = "no-position",
+             status=None) -> IdentifyResult:
     """Fit plant and valve fields to one or more logs (jointly).
 
     Parameters
@@ -301,6 +304,9 @@ def identify(logs: list[Log], params: ParamSet | None = None, fields=None, *,
         Rows per shooting segment.
     max_iter : int
         IPOPT iterations (per pass).
+    status : callable, optional
+        Called with the objective after every IPOPT iteration of every pass
+        (:class:`ehopt.identify.cost.FitStatus`: the command's status line).
 
     Returns
     -------
@@ -346,10 +352,10 @@ def identify(logs: list[Log], params: ParamSet | None = None, fields=None, *,
         # rows), so that the expensive passes over whole logs start near the solution
         sub = Problem(spec, windows, **opts)
         sol, k, t = _staged(sub, pre_spec, windows, base, sigma, theta0, (lo, hi), opts,
-                            max_iter, verbose)
+                            max_iter, verbose, status)
         theta0, iterations, solve_s = np.clip(sol.theta, lo, hi), k, t
     sol, k, t = _staged(pb, pre_spec, logs, base, sigma, theta0, (lo, hi), opts, max_iter,
-                        verbose)
+                        verbose, status)
     iterations, solve_s = iterations + k, solve_s + t
     n_free = pb.n_w - pb.n_g
     noise = _noise_from_residuals(pb, sol.w, sigma, n_free)
@@ -357,7 +363,7 @@ def identify(logs: list[Log], params: ParamSet | None = None, fields=None, *,
     if max(max(noise[c] / sigma[c], sigma[c] / noise[c]) for c in sigma) > 1.25:
         notes.append("refitted with the noise levels of the first fit's residuals")
         pb.set_data(base, noise)
-        sol = pb.solve(sol.w, (lo, hi), max_iter=max_iter, verbose=verbose)
+        sol = pb.solve(sol.w, (lo, hi), max_iter=max_iter, verbose=verbose, progress=status)
         iterations += sol.iterations
         solve_s += sol.solve_s
         noise = _noise_from_residuals(pb, sol.w, noise, n_free)

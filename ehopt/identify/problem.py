@@ -343,8 +343,9 @@ class Problem:
 
     def solve(self, w0: np.ndarray, bounds: tuple[np.ndarray, np.ndarray], *,
               max_iter: int = 100, tol: float = 1e-8, obj_change: float = 1e-8,
-              verbose: bool = False) -> Solution:
-        """Run IPOPT from ``w0``; ``bounds`` are the log-parameter bounds (fixed: lo == hi)."""
+              verbose: bool = False, progress=None) -> Solution:
+        """Run IPOPT from ``w0``; ``bounds`` are the log-parameter bounds (fixed: lo == hi).
+        ``progress(objective)`` is called after every IPOPT iteration (status lines)."""
         lo = np.full(self.n_w, -np.inf)
         hi = np.full(self.n_w, np.inf)
         lo[:self.nth], hi[:self.nth] = bounds
@@ -364,6 +365,8 @@ class Problem:
                       "mu_strategy": "adaptive", "fixed_variable_treatment": "make_constraint",
                       "nlp_scaling_method": "none"},
         }
+        if progress is not None:
+            opts["iteration_callback"] = _Iteration(progress, self.n_w, self.n_g)
         solver = ca.nlpsol("identify", "ipopt", cbs["nlp"], opts)
         t0 = time.perf_counter()
         sol = solver(x0=w0, lbx=lo, ubx=hi, lbg=0.0, ubg=0.0)
@@ -449,6 +452,39 @@ class _Callback(ca.Callback):
         cb = _Callback(name, ins, outs, self._reverse)
         self._keep = cb
         return cb
+
+
+class _Iteration(ca.Callback):
+    """IPOPT's iteration callback: hands the objective to ``fn`` (a counter and a clock: free
+    next to an iteration)."""
+
+    def __init__(self, fn, nx, ng):
+        ca.Callback.__init__(self)
+        self.fn, self.nx, self.ng = fn, nx, ng
+        self.construct("id_iteration", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_sparsity_in(self, i):
+        n = ca.nlpsol_out(i)
+        if n == "f":
+            return ca.Sparsity.dense(1)
+        if n in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        self.fn(float(arg[1]))
+        return [0]
 
 
 def _dm(m, sparsity):
