@@ -16,7 +16,7 @@ constants runplan.py uses now. To recalibrate, run it and copy the figures (roun
 runplan.py.
 
 **identify** (``runplan.IDENTIFY_*``, ``DESIGN_*``; ``--short``: only the first step, on tiny
-logs without fitted fields): on synthetic rig logs (second-order valve, multisine command, the
+logs without fitted fields, on CasADi's virtual machine): on synthetic rig logs (second-order valve, multisine command, the
 nominal plant, 1 kHz) of two lengths, (1) IPOPT on the problem with all nine default fields,
 held at 15 iterations: the slope of seconds per iteration against the rows' RK4 steps is
 ``IDENTIFY_ROW_STEP_S``, the intercept ``IDENTIFY_ITER_S`` (the same without fields, the
@@ -103,7 +103,7 @@ def _rig_log(duration: float, seed: int = 1):
             "p1": X[2] + 5e4 * rng.standard_normal(n), "p2": X[3] + 5e4 * rng.standard_normal(n)}
 
 
-def _iterations(durations, fields, iterations=15) -> dict:
+def _iterations(durations, fields, iterations=15, backend="auto") -> dict:
     import numpy as np
 
     from ehopt.identify.fit import noise_prior
@@ -118,7 +118,7 @@ def _iterations(durations, fields, iterations=15) -> dict:
         log = log_from_arrays(_rig_log(d), name=f"{d:g} s")
         per_row = steps_for(log.step, 1)
         spec = ModelSpec(tuple(fields), params.rig.valve_order, parts=1, steps=per_row)
-        pb = Problem(spec, [log], segment=50)
+        pb = Problem(spec, [log], segment=50, backend=backend)
         pb.set_data(spec.base_vector(params.plant, params.rig), noise_prior(log))
         k = len(fields)
         w0 = pb.pack(np.full(k, 0.05), fill_states(pb, params.plant))
@@ -216,7 +216,8 @@ def measure_identify(out: Path, short: bool) -> dict:
     from ehopt.identify.model import default_fields
 
     if short:
-        return {"no_fields": _iterations((0.3, 0.6), (), iterations=3)}
+        # CasADi's VM (nothing compiled): only that the case runs, not its figures
+        return {"no_fields": _iterations((0.3, 0.6), (), iterations=3, backend="vm")}
     data = {"nine_fields": _iterations((1.0, 4.0), default_fields(2)),
             "no_fields": _iterations((1.0, 4.0), ()),
             **_commands(out, (2.0, 8.0))}

@@ -103,32 +103,34 @@ RUN_COST_S = {
 point 2), same keys and source as :data:`STEP_COST_S`."""
 
 
-IDENTIFY_ITER_S = 0.2
+IDENTIFY_ITER_S = 0.25
 """Fixed wall time of one IPOPT iteration of ``ehopt identify`` [s] (callbacks, the sparse
 KKT solve), besides :data:`IDENTIFY_ROW_STEP_S` per RK4 step of the log rows it covers."""
-IDENTIFY_ROW_STEP_S = 9e-5
+IDENTIFY_ROW_STEP_S = 1.1e-4
 """Wall time per RK4 step of a log row per IPOPT iteration [s]: the rows' values, sensitivities
-and Gauss-Newton blocks, line-search trials included. The larger of two measurements (rig
-logs, second-order valve, all nine default fields: 15 states and parameters, fewer cost no
-more): IPOPT held at 15 iterations gave 2.6e-5 s plus 0.19 s per iteration, the real command's
-fits of 2 s and 8 s logs 8.4e-5 s (no fixed part)."""
+and Gauss-Newton blocks, line-search trials included. The largest of the measurements (rig
+logs, second-order valve, all nine default fields: 15 states and parameters; fewer cost no
+more), two runs: IPOPT held at 15 iterations gave 2.6e-5 and 4.0e-5 s plus 0.19 and 0.24 s
+per iteration; the real command's fits of 2 s and 8 s logs 8.4e-5 and 1.0e-4 s."""
 IDENTIFY_ROW_S = 3e-3
 """Wall time per log row spent once besides the iterations [s]: reading the CSV, building the
-problem, the covariance and the outputs (the plot) (measured 2.7e-3 s)."""
-IDENTIFY_FIXED_S = 5.0
-"""Wall time of a fit besides its rows and iterations [s]: imports, plotting set-up (4.7 s)."""
+problem, the covariance and the outputs, the plot (measured 2.7e-3 and 7.4e-4 s)."""
+IDENTIFY_FIXED_S = 20.0
+"""Wall time of a fit besides its rows and iterations [s]: imports, plotting set-up (measured
+4.7 and 18.6 s)."""
 IDENTIFY_BYTES_PER_ROW = 3200.0
 """Peak memory of a fit per log row [bytes] at ``--segment 50`` (CSV read, arrays, blocks,
-IPOPT; measured 3.1e3), the interpreter's ~140 MB not counted."""
+IPOPT; measured 3.1e3 and 3.0e3), the interpreter's ~140 MB not counted."""
 IDENTIFY_BYTES_PER_CELL = 110.0
 """Peak memory of reading a CSV log per cell [bytes] (Python strings before the array; 102)."""
-DESIGN_ROW_S = 1.2e-4
+DESIGN_ROW_S = 1.4e-4
 """Wall time of ``ehopt identify --design-input`` per command sample [s] (up to 8 open-loop
-simulations, the CSV and the plot; measured 1.1e-4)."""
+simulations, the CSV and the plot; measured 1.1e-4 and 1.37e-4)."""
 DESIGN_BYTES_PER_ROW = 800.0
 """Peak memory of ``--design-input`` per command sample [bytes] (the multisine's components;
-measured 755). The IDENTIFY_* and DESIGN_* figures come from ``benchmarks/bench_cost.py``
-(its identify case) on the shared 2-core machine at load 8-11, as the others."""
+measured 755 and 773). The IDENTIFY_* and DESIGN_* figures come from two runs of
+``benchmarks/bench_cost.py --identify-only`` on the shared 2-core machine at load 8-11 (five
+sessions), rounded up, as the others."""
 
 
 def run_seconds(controller: str, rig: bool, engine: str, steps: int) -> float:

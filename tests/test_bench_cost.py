@@ -22,3 +22,6 @@ def test_cost_benchmark_short(tmp_path):
         assert r["s_per_step_run"] >= 0 and r["s_per_run"] >= 0
         assert r["runplan_step"] == STEP_COST_S[("pid", "ideal", r["engine"])]
     assert rows[("pid", "batch")]["runs"] == 64
+    ident = data["identify"]["no_fields"]  # the identify case's first step, on tiny logs
+    assert [p["rows"] for p in ident["points"]] == [301, 601]
+    assert all(p["iterations"] >= 1 for p in ident["points"]) and ident["s_per_row_step"] >= 0
