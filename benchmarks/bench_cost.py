@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/bench_cost.py --out DIR [--short]
+    python benchmarks/bench_cost.py --out DIR [--short] [--identify-only]
 
 For each engine (one run through :class:`ehopt.simulate.Simulator`; a batch of 64 runs through
 :class:`ehopt.robust.batch.BatchSimulator`) and each cost class of runplan.STEP_COST_S (the
@@ -16,8 +16,9 @@ constants runplan.py uses now. To recalibrate, run it and copy the figures (roun
 runplan.py.
 
 **identify** (``runplan.IDENTIFY_*``, ``DESIGN_*``; ``--short``: only the first step, on tiny
-logs without fitted fields, on CasADi's virtual machine): on synthetic rig logs (second-order valve, multisine command, the
-nominal plant, 1 kHz) of two lengths, (1) IPOPT on the problem with all nine default fields,
+logs without fitted fields, on CasADi's virtual machine; ``--identify-only``: this case alone):
+on synthetic rig logs (second-order valve, multisine command, the nominal plant, 1 kHz) of two
+lengths, (1) IPOPT on the problem with all nine default fields,
 held at 15 iterations: the slope of seconds per iteration against the rows' RK4 steps is
 ``IDENTIFY_ROW_STEP_S``, the intercept ``IDENTIFY_ITER_S`` (the same without fields, the
 cheaper first pass, reported beside); (2) the real command, ``ehopt identify LOG.csv --params
