@@ -264,3 +264,39 @@ def test_input_limit_option_sets_the_u_constraint():
     parse = sub.choices["tune"].parse_args
     assert _problem(parse(["--bound", "5e-3", "--input-limit", "0.95"])).u_margin == 0.95
     assert _problem(parse(["--bound", "5e-3"])).u_margin == 0.8
+
+
+
+def test_readme_tuning_example_is_the_documented_command(monkeypatch):
+    """The README's ``Problem`` request (issue 13 point 8) builds the same problem as the 2 mm
+    command of docs/tuning.md, which was run and is feasible (studies/robust_gains.toml)."""
+    import re
+
+    from ehopt.cli import build_parser
+    from ehopt.tune.cli import _problem
+    from ehopt.tune.outer import robust_problem
+
+    root = Path(__file__).resolve().parent.parent
+    monkeypatch.chdir(root)  # the README's paths are relative to the repository
+    block = re.search(r"```python\n(.*?)```", (root / "README.md").read_text(), re.S).group(1)
+    code = block[block.index("from ehopt.robust import SpreadSet"):block.index(".solve()")]
+    ns: dict = {}
+    exec(code.replace("result = Problem(", "req = Problem(", 1), ns)
+    req = ns["req"]
+    unc = req.uncertainty()
+    pb = robust_problem(req.tuning_problem(), unc)
+    cmd = ("tune --controller rbfsmeso-corrected --params rig --scenario low-speed --scenario "
+           "high-speed --spread-file studies/robust_spread.toml --objective error --method lmi "
+           "--bound 2e-3 --certified-bound 5e-3 --valve-bandwidth 40 --input-limit 0.95 "
+           "--gains studies/robust_start_gains.toml --samples 64 --rounds 5 --validate 1000")
+    args = build_parser().parse_args(cmd.split())
+    ref = _problem(args)
+    assert pb.bound == ref.bound and pb.certified_limit == ref.certified_limit
+    assert pb.u_margin == ref.u_margin and pb.objective == ref.objective
+    assert pb.require_certificate and ref.require_certificate
+    assert pb.loop_bandwidth_max == pytest.approx(ref.loop_bandwidth_max, rel=1e-9)
+    assert pb.start.to_dict() == ref.start.to_dict() and pb.names == ref.names
+    assert pb.scenarios == ref.scenarios
+    assert (unc.samples, unc.rounds, unc.validate) == (args.samples, args.rounds, args.validate)
+    file_spreads = SpreadSet.from_toml(root / args.spread_file)
+    assert sorted(map(str, unc.spreads.to_list())) == sorted(map(str, file_spreads.to_list()))

@@ -12,9 +12,10 @@ controller, scenarios, plant (and rig), spreads, goals, objective and method, an
     spreads = SpreadSet.uniform(0.2).merged(SpreadSet.from_dict(
         {"valve_bandwidth": 0.2, "noise_position": 0.5, "noise_pressure": 0.5}))
     problem = Problem("rbfsmeso-corrected", params="rig", spreads=spreads,
-                      goals=TrackingError(1e-3) & CertifiedBound(6e-3) & InputLimit(0.8)
-                      & LoopBandwidth(0.5),
-                      objective=MinError(), samples=128, validate=1000)
+                      goals=TrackingError(2e-3) & CertifiedBound(5e-3) & InputLimit(0.95)
+                      & LoopBandwidth(0.25),  # 0.25 x the slowest valve (80 Hz): 40 Hz
+                      start="studies/robust_start_gains.toml", objective=MinError(),
+                      samples=64, rounds=5, validate=1000)
     result = problem.solve()
     result.gains, result.per_scenario, result.validation, result.certificate
 
@@ -26,6 +27,7 @@ required; a goal sets its limit.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from os import PathLike
 
 from ..errors import InputError
 
@@ -185,7 +187,8 @@ class TuneResult:
 @dataclass
 class Problem:
     """A tuning request (see the module docstring); ``params``: a params TOML path, ``"rig"``,
-    or a :class:`ehopt.rig.LoadedParams`-like object with ``plant`` and ``rig``."""
+    or a :class:`ehopt.rig.LoadedParams`-like object with ``plant`` and ``rig``; ``start``: the
+    start gains (a gains record, or a gains TOML path as ``--gains`` takes; None: defaults)."""
 
     controller: str = "rbfsmeso-corrected"
     scenarios: tuple = ("low-speed", "high-speed")
@@ -226,11 +229,16 @@ class Problem:
         objective = self.objective.name if hasattr(self.objective, "name") else (
             self.objective or "activity")
         bound = settings.pop("bound")
+        start = self.start
+        if isinstance(start, (str, PathLike)):
+            from ..controllers.gainsfile import controller_and_gains
+
+            start = controller_and_gains(self.controller, str(start))[1]
         settings.setdefault("require_certificate", "certified_max" in settings
                             or not self.certificate_optional)
         return TuningProblem.create(self.controller, scenarios=tuple(self.scenarios),
                                     bound=bound, objective=objective, vary=self.vary,
-                                    start=self.start, plant=params.plant, rig=params.rig,
+                                    start=start, plant=params.plant, rig=params.rig,
                                     duration=self.duration, **settings)
 
     def uncertainty(self):
