@@ -125,7 +125,14 @@ def robust_bench(args) -> dict:
     """Issue 13 points 7 and 9: robust tunes (lmi, API), then nominal-tuned, robust-tuned and
     PID gains on the same unseen plants (the validation's seed)."""
     from ehopt.controllers import get_controller
-    from ehopt.tune import CertifiedBound, MinError, Problem, TrackingError
+    from ehopt.tune import (
+        CertifiedBound,
+        InputLimit,
+        LoopBandwidth,
+        MinError,
+        Problem,
+        TrackingError,
+    )
     from ehopt.tune.robust import PlantRunner, Uncertainty, validation_seed
 
     short = args.short
@@ -158,6 +165,10 @@ def robust_bench(args) -> dict:
 
         def goals_for(bound, certified=certified):
             g = TrackingError(bound)
+            if args.input_limit is not None:  # the 2 mm request of docs/tuning.md: 0.95
+                g = g & InputLimit(args.input_limit)
+            if args.loop_bandwidth is not None:  # 0.25 x the slowest valve = a 40 Hz valve's 0.5
+                g = g & LoopBandwidth(args.loop_bandwidth)
             return g & CertifiedBound(max(cert, bound)) if certified else g
         for bound in ([] if args.compare_only else bounds):
             t0 = time.perf_counter()
@@ -277,6 +288,9 @@ def main(argv=None) -> int:
     ap.add_argument("--validate", type=int, default=1000, help="robust: unseen plants")
     ap.add_argument("--start", help="robust: start gains file, or 'defaults' (the automatic "
                     "stabilising start); default studies/rig_start_gains.toml")
+    ap.add_argument("--input-limit", type=float, help="robust: InputLimit fraction (0.8)")
+    ap.add_argument("--loop-bandwidth", type=float,
+                    help="robust: LoopBandwidth fraction of the slowest valve (0.5)")
     ap.add_argument("--no-certificate", action="store_true",
                     help="robust: the simulated constraints only (no certified-bound "
                          "constraint, no certificate computed)")

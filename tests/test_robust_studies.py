@@ -65,3 +65,22 @@ def test_rig_effects_study_short(tmp_path):
         assert r["max_abs_error_m"] > ideal[(r["controller"], r["scenario"])], r["label"]
     assert {q["rig"] for q in data["spread_quantiles"]} == {"ideal", "preset"}
     assert (tmp_path / "rig_effects.png").stat().st_size > 1000
+
+
+def test_adaptive_gains_short(tmp_path):
+    """studies/adaptive_gains.py (issue 13 point 7) in its short mode: both scales on both plants
+    and scenarios, the table written; a negative scale exits 2 before any work."""
+    script = ROOT / "studies" / "adaptive_gains.py"
+    bad = subprocess.run([sys.executable, str(script), str(tmp_path / "bad"), "--scales", "-1"],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "--scales" in bad.stderr and not (tmp_path / "bad").exists()
+    subprocess.run([sys.executable, str(script), str(tmp_path / "out"), "--short"], check=True,
+                   capture_output=True)
+    data = json.loads((tmp_path / "out" / "adaptive_gains.json").read_text())
+    assert [s["gamma_g"] for s in data["settings"]] == [0.0, 300.0]
+    for s in data["settings"]:
+        assert set(s["plants"]) == {"nominal", "low flow gain"}
+        for per in s["plants"].values():
+            assert set(per) == {"low-speed", "high-speed"}
+            assert all(r["status"] == "ok" and r["max_abs_error_m"] > 0 for r in per.values())
+    assert (tmp_path / "out" / "adaptive_gains.md").read_text().count("\n| ") == 3
