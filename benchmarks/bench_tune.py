@@ -17,6 +17,20 @@ Usage::
 its CPU time: on the shared machine, wall time over CPU time says how loaded it was.
 
 ``--short`` (the test): the ideal plant, 0.5 s, lmi only, 1 iteration.
+
+``--robust`` (issue 13 points 7 and 9, through ``ehopt.tune.Problem``): robust tunes on the spread
+rig, their validation, and the nominal-tuned and PID rows on the same unseen plants. The headline
+requests of docs/tuning.md, as benchmark runs::
+
+    python benchmarks/bench_tune.py --robust --laws rbfsmeso-corrected --bounds 2e-3 \
+        --certified-bound 5e-3 --input-limit 0.95 --loop-bandwidth 0.25 \
+        --start studies/robust_start_gains.toml --samples 64 --rounds 5 --skip-compare --out DIR
+    python benchmarks/bench_tune.py --robust --laws rbfsmeso-adaptive --bounds 1e-3 \
+        --input-limit 0.95 --loop-bandwidth 0.25 --start studies/robust_adaptive_gains.toml \
+        --samples 64 --rounds 5 --skip-compare --out DIR
+
+(``--loop-bandwidth 0.25`` of the slowest valve of the set, 80 Hz, is ``ehopt tune
+--valve-bandwidth 40``; the adaptive law is run without a certificate.)
 """
 
 from __future__ import annotations
