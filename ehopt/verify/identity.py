@@ -22,7 +22,7 @@ import numpy as np
 
 from .eliminate import _BINARY, _TooLarge
 
-__all__ = ["is_identically_zero", "IdentityProof"]
+__all__ = ["is_identically_zero", "are_identically_zero", "IdentityProof"]
 
 _MAX_POW = 16
 
@@ -58,6 +58,8 @@ def _mono(a: tuple, b: tuple) -> tuple:
         return b
     if not b:
         return a
+    if len(b) > len(a):
+        a, b = b, a
     d = dict(a)
     for k, e in b:
         v = d.get(k, 0) + e
@@ -81,8 +83,37 @@ def is_identically_zero(expr: ca.SX, max_terms: int = 50_000) -> IdentityProof:
     IdentityProof
         ``proven`` True when the expression expands to the zero polynomial.
     """
-    syms = ca.symvar(expr)
-    f = ca.Function("identity", syms, [expr])
+    return _walk([expr], max_terms)[0]
+
+
+def are_identically_zero(exprs: list, max_terms: int = 50_000) -> list[IdentityProof]:
+    """:func:`is_identically_zero` of each of ``exprs``, in one walk of their shared graph.
+
+    The expressions of a controller's reductions share large subexpressions (s2, the RBF
+    basis, the gains): one multi-output walk expands each shared node once instead of once per
+    expression. Each output is proven exactly as by :func:`is_identically_zero` (same rules,
+    same atoms for the same subexpressions); an output whose walk exceeds ``max_terms``, or
+    that divides by zero, is retried alone so the others keep their proofs.
+    """
+    if not exprs:
+        return []
+    proofs = _walk(exprs, max_terms)
+    return [p if p.proven or p.reason != _SHARED else _walk([e], max_terms)[0]
+            for p, e in zip(proofs, exprs)]
+
+
+_SHARED = "shared walk failed"
+
+
+class _NonFinite(Exception):
+    pass
+
+
+def _walk(exprs: list, max_terms: int) -> list[IdentityProof]:
+    exprs = [ca.SX(e) for e in exprs]
+    syms = ca.symvar(ca.vertcat(*exprs))
+    f = ca.Function("identity", syms, exprs)
+    out: list = [None] * len(exprs)
     ids: dict = {}
     inv_of: dict = {}  # key of a normalised polynomial -> id of its inverse atom
     inv_poly: dict = {}  # id of an inverse atom -> its normalised polynomial
@@ -111,6 +142,13 @@ def is_identically_zero(expr: ca.SX, max_terms: int = 50_000) -> IdentityProof:
     def plain_mul(a, b):
         if len(a) * len(b) > 4 * max_terms:
             raise _TooLarge
+        if len(b) > len(a):
+            a, b = b, a
+        if len(b) == 1:  # a monomial times a: monomials are a group, so no two terms merge
+            (mb, cb), = b.items()
+            if cb == 1:
+                return check({_mono(m, mb): c for m, c in a.items()})
+            return check({_mono(m, mb): c * cb for m, c in a.items()})
         out: dict = {}
         for ma, ca_ in a.items():
             for mb, cb in b.items():
@@ -172,7 +210,7 @@ def is_identically_zero(expr: ca.SX, max_terms: int = 50_000) -> IdentityProof:
             if op == ca.OP_CONST:
                 c = float(f.instruction_constant(k))
                 if not np.isfinite(c):
-                    return IdentityProof(False, "a constant is not finite")
+                    raise _NonFinite
                 w[o[0]] = {(): Fraction(c)} if c else {}
                 continue
             if op == ca.OP_INPUT:
@@ -180,10 +218,10 @@ def is_identically_zero(expr: ca.SX, max_terms: int = 50_000) -> IdentityProof:
                 continue
             if op == ca.OP_OUTPUT:
                 num = w[ins[0]]
-                if num:
-                    return IdentityProof(False, f"{len(num)} terms do not cancel", len(ids),
-                                         len(inv_of))
-                return IdentityProof(True, "", len(ids), len(inv_of))
+                out[o[0]] = (IdentityProof(False, f"{len(num)} terms do not cancel", len(ids),
+                                           len(inv_of)) if num
+                             else IdentityProof(True, "", len(ids), len(inv_of)))
+                continue
             a = w[ins[0]]
             b = w[ins[1]] if op in _BINARY else None
             if op == ca.OP_ASSIGN:
@@ -217,8 +255,13 @@ def is_identically_zero(expr: ca.SX, max_terms: int = 50_000) -> IdentityProof:
                 key = (op, _key(a)) if b is None else (op, _key(a), _key(b))
                 r = atom(key)
             w[o[0]] = r
-    except _TooLarge:
-        return IdentityProof(False, "too large to expand exactly", len(ids), len(inv_of))
-    except ZeroDivisionError:
-        return IdentityProof(False, "a division by an expression that is identically zero")
-    return IdentityProof(False, "no output")
+    except (_TooLarge, ZeroDivisionError, _NonFinite) as exc:
+        if len(exprs) > 1:  # which output failed is not known: each is retried alone
+            return [p if p is not None and p.proven else IdentityProof(False, _SHARED)
+                    for p in out]
+        if isinstance(exc, _TooLarge):
+            return [IdentityProof(False, "too large to expand exactly", len(ids), len(inv_of))]
+        if isinstance(exc, _NonFinite):
+            return [IdentityProof(False, "a constant is not finite")]
+        return [IdentityProof(False, "a division by an expression that is identically zero")]
+    return [p if p is not None else IdentityProof(False, "no output") for p in out]

@@ -32,7 +32,7 @@ from ..controllers.rbf import RBFLayout
 from ..errors import InputError
 from ..params import PlantParams
 from ..plant import design_f1, design_f2, design_g
-from .identity import is_identically_zero
+from .identity import are_identically_zero
 
 __all__ = ["System", "build_system", "SYSTEMS", "MODEL_ERROR_INPUTS"]
 
@@ -279,7 +279,7 @@ def _uncertain_fields(spec: dict) -> tuple[str, ...]:
     return tuple(out)
 
 
-def _sample_physical(rng, d, P: dict, G: dict) -> dict:
+def _sample_physical(rng, d, P: dict, G: dict, law_states: list[str]) -> dict:
     """Random physical states, reference values and controller states, keyed by symbol name."""
     pm = 0.5 * (P["supply_pressure"] + P["return_pressure"])
     vals = {
@@ -298,8 +298,7 @@ def _sample_physical(rng, d, P: dict, G: dict) -> dict:
         "d1_hat": rng.uniform(-60, 60),
         "u_applied": rng.uniform(-5, 5),
     }
-    for k in range(d.law.state.numel()):
-        name = d.law.state[k].name()
+    for name in law_states:  # d's law state names (_law_state_names: slow to take per point)
         if name.startswith("w_"):
             vals[name] = rng.normal() * 1e6 + (2e6 if name.startswith("w_g") else 0.0)
     for k, v in P.items():
@@ -309,29 +308,39 @@ def _sample_physical(rng, d, P: dict, G: dict) -> dict:
     return vals
 
 
-def _evaluate(exprs: list, vals: dict) -> list[float]:
-    syms = ca.symvar(ca.vertcat(*[ca.SX(e) for e in exprs]))
-    f = ca.Function("check", syms, [ca.SX(e) for e in exprs])
-    missing = [s.name() for s in syms if s.name() not in vals]
+def _law_state_names(d) -> list[str]:
+    return [s.name() for s in ca.vertsplit(d.law.state)]
+
+
+def _evaluate(exprs: list, points: list[dict]) -> np.ndarray:
+    """Each of ``exprs`` at each of ``points`` (symbol name -> value), shape (points, exprs):
+    one Function for all points, evaluated column by column by ``map`` (the same double
+    arithmetic as one call per point, without building a Function per point)."""
+    out = ca.vertcat(*[ca.SX(e) for e in exprs])
+    syms = ca.symvar(out)
+    names = [s.name() for s in syms]
+    missing = sorted({n for vals in points for n in names if n not in vals})
     if missing:
         raise RuntimeError(f"reduction check has no value for {missing}")
-    out = f(*[vals[s.name()] for s in syms])
-    out = out if isinstance(out, (list, tuple)) else [out]
-    return [float(o) for o in out]
+    f = ca.Function("check", [ca.vertcat(*syms)], [out])
+    X = np.array([[vals[n] for n in names] for vals in points], dtype=float).T
+    return np.asarray(f.map(len(points))(X), dtype=float).reshape(len(exprs), -1).T
 
 
 def _adaptive_coefficients(d, G: dict, P: dict):
     """Identify kappa_f, kappa_g in W_f' = kappa_f s2 h and W_g' = kappa_g s2 h u from the code."""
     T = d.law.terms
     rng = np.random.default_rng(20261214)
-    ratios_f, ratios_g = [], []
+    points, law_states = [], _law_state_names(d)
     for _ in range(_CHECK_POINTS):
-        vals = _sample_physical(rng, d, P, G)
+        vals = _sample_physical(rng, d, P, G, law_states)
         vals["w_g_0"] = abs(vals.get("w_g_0", 1.0)) + 1.0  # inside the projection set
-        out = _evaluate([T["w_f2_dot"][0], T["w_g_dot_raw"][0], T["s2"], T["h"][0]], vals)
-        wf_dot, wg_dot, s2, h0 = out
-        ratios_f.append(wf_dot / (s2 * h0))
-        ratios_g.append(wg_dot / (s2 * h0 * vals["u_applied"]))
+        points.append(vals)
+    wf_dot, wg_dot, s2, h0 = _evaluate(
+        [T["w_f2_dot"][0], T["w_g_dot_raw"][0], T["s2"], T["h"][0]], points).T
+    u_app = np.array([vals["u_applied"] for vals in points])
+    ratios_f = list(wf_dot / (s2 * h0))
+    ratios_g = list(wg_dot / (s2 * h0 * u_app))
     kf, kg = float(np.median(ratios_f)), float(np.median(ratios_g))
     spread = max(
         float(np.max(np.abs(np.array(ratios_f) - kf))) / abs(kf),
@@ -348,13 +357,15 @@ def _adaptive_coefficients(d, G: dict, P: dict):
     gains = d.inputs["gains"]
     at = ca.DM([G[n] for n in d.controller.gains_type.names()])
     u_app = d.inputs["u_applied"]
-    unproven = [
-        name
+    laws = [
+        pair
         for j in range(T["h"].numel())
-        for name, e in ((f"W_f{j}'", T["w_f2_dot"][j] - kf * T["s2"] * T["h"][j]),
-                        (f"W_g{j}'", T["w_g_dot_raw"][j] - kg * T["s2"] * T["h"][j] * u_app))
-        if not is_identically_zero(ca.substitute(e, gains, at))
+        for pair in ((f"W_f{j}'", T["w_f2_dot"][j] - kf * T["s2"] * T["h"][j]),
+                     (f"W_g{j}'", T["w_g_dot_raw"][j] - kg * T["s2"] * T["h"][j] * u_app))
     ]
+    # one exact walk for all nodes (they share s2 and the gains), each law proven on its own
+    subst = ca.vertsplit(ca.substitute(ca.vertcat(*[e for _, e in laws]), gains, at))
+    unproven = [name for (name, _), pr in zip(laws, are_identically_zero(subst)) if not pr]
     if unproven:
         raise InputError(
             "claim.controller",
@@ -444,11 +455,11 @@ def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind, true_pla
         checked.append("d1_eff")
         full.append(lumped[0])
         reduced.append(lumped[1])
-    proofs = [is_identically_zero(a - b) for a, b in zip(full, reduced)]
+    proofs = are_identically_zero([a - b for a, b in zip(full, reduced)])
     proven = [n for n, pr in zip(checked, proofs) if pr]
     # the sampled comparison stays as an independent guard (of the proof machinery itself)
     rng = np.random.default_rng(42)
-    worst = 0.0
+    points, law_states = [], _law_state_names(d)
     for k in range(2 * _CHECK_POINTS):
         gains = (
             G
@@ -459,16 +470,17 @@ def _check_error_dynamics(d, G, P, s1_rate, switching, corrected, kind, true_pla
                 for name, value in G.items()
             }
         )
-        vals = _sample_physical(rng, d, P, gains)
+        vals = _sample_physical(rng, d, P, gains, law_states)
         vals.update({"d1_true": rng.uniform(-60, 60), "d2_true": rng.uniform(-1e6, 1e6)})
         if lumped is not None:
             vals.update({"load_force": rng.uniform(-1e5, 1e5)})
             vals.update({f"true.{k}": P[k] * rng.uniform(0.5, 1.5) for k in MODEL_ERROR_INPUTS})
-        a = _evaluate(full, vals)
-        b = _evaluate(reduced, vals)
-        for fa, fb in zip(a, b):
-            scale = max(abs(fa), abs(fb), 1e-300)
-            worst = max(worst, abs(fa - fb) / scale)
+        points.append(vals)
+    a, b = _evaluate(full, points), _evaluate(reduced, points)
+    worst = 0.0
+    for fa, fb in zip(a.ravel().tolist(), b.ravel().tolist()):
+        scale = max(abs(fa), abs(fb), 1e-300)
+        worst = max(worst, abs(fa - fb) / scale)
     if worst > 1e-9:
         raise InputError(
             "claim.system",
