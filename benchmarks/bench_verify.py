@@ -11,7 +11,8 @@ Measures (best of a few runs, on this machine):
   the dReal-based tools (LyZNet and its predecessors) time at about 0.1-0.3 s;
 * boxes per second against the size of the interval program (issue 14 point 7), on dense
   quadratic V over n states (``long_claim``): ``boxes/s x instructions`` and the cost of one
-  evaluation per box at 1 and at 256 boxes a call;
+  evaluation per box at 1 and at 256 boxes a call; and, on a wider box closed in a few dozen
+  boxes, the branch-and-bound with plain bisection against filled splits (same run);
 * how the box count and time grow with the state dimension, on stable linear systems
   ``x' = A x`` (``A = -I + S``, S skew with entries 0.5) with V = x' P x from an LMI (cvxpy with
   Clarabel), on ``[-1, 1]^n`` outside ``{V <= 1e-2}``.
@@ -100,9 +101,10 @@ def bench_dimensions(dims: list[int], repeats: int) -> list[dict]:
     return rows
 
 
-def long_claim(n: int) -> dict:
+def long_claim(n: int, width: float = 0.1) -> dict:
     """A dense quadratic V over n states (n^2 terms; V' has several hundred for n >= 8) of a
-    weakly coupled nonlinear system, on a box whose condition closes in a few dozen boxes."""
+    weakly coupled nonlinear system; x0 in [0.5, 1], the others in [-width, width]: with 0.1
+    the condition closes in 1-3 boxes, with 0.12 in a few dozen (issue 14 point 7's case)."""
     names = [f"x{i}" for i in range(n)]
     V = " + ".join(f"{1.0 if i == j else 0.01 * (1 + (7 * i + 3 * j) % 5)!r}*{a}*{b}"
                    for i, a in enumerate(names) for j, b in enumerate(names))
@@ -111,7 +113,8 @@ def long_claim(n: int) -> dict:
     return {"claim": {"system": "expression", "lyapunov": V, "neighbourhood": "x0^2",
                       "level": 0.25},
             "dynamics": dyn,
-            "states": {a: ([0.5, 1.0] if i == 0 else [-0.1, 0.1]) for i, a in enumerate(names)}}
+            "states": {a: ([0.5, 1.0] if i == 0 else [-width, width])
+                       for i, a in enumerate(names)}}
 
 
 def bench_expression_size(sizes: list[int], repeats: int) -> list[dict]:
@@ -145,6 +148,33 @@ def bench_expression_size(sizes: list[int], repeats: int) -> list[dict]:
                      "rate_x_instructions": rate * instr if rate else None,
                      "s_per_box_at_1": per_box[1], "s_per_box_at_256": per_box[256],
                      "us_per_box_instruction_at_256": 1e6 * per_box[256] / fn.n_instructions()})
+    return rows
+
+
+def bench_narrow_frontier(sizes: list[int], repeats: int) -> list[dict]:
+    """A claim closed in a few dozen boxes (``long_claim(n, 0.12)``), its branch-and-bound run
+    with plain bisection (``fill=1``: each call holds the 1, 2, 4, ... boxes of one tree level,
+    so it pays the per-instruction overhead of a call per level) and with the default filled
+    splits (each open box of a small batch bisected up to 6 times, the next call holds about 64
+    boxes), in the same run."""
+    from ehopt.verify.bnb import branch_and_bound
+
+    rows = []
+    for n in sizes:
+        problem = claim_from_dict(long_claim(n, 0.12), name=f"dense-{n}-wide").build()
+        sound = problem.sound
+        instr = (sound.check_function().n_instructions()
+                 + sound.gradient_function().n_instructions())
+        row = {"states": n, "instructions": instr}
+        for key, fill in (("plain", 1), ("filled", None)):
+            kw = {} if fill is None else {"fill": fill}
+            wall, out = _best(lambda kw=kw, p=problem: branch_and_bound(p, max_seconds=300, **kw),
+                              repeats)
+            row[key] = {"status": out.status, "boxes": out.processed, "bnb_s": wall,
+                        "boxes_per_s": out.processed / wall,
+                        "rate_x_instructions": out.processed / wall * instr}
+        row["speedup"] = row["plain"]["bnb_s"] / row["filled"]["bnb_s"]
+        rows.append(row)
     return rows
 
 
@@ -230,6 +260,16 @@ def markdown(data: dict) -> str:
                      f"{r['rate_x_instructions']:.3g} | {r['s_per_box_at_1']:.3g} | "
                      f"{r['s_per_box_at_256']:.3g} | "
                      f"{r['us_per_box_instruction_at_256']:.3g} |")
+    lines += ["", "Narrow frontier (`long_claim(n, 0.12)`, closed in a few dozen boxes): "
+              "branch-and-bound with plain bisection against filled splits, same run:", "",
+              "| n | instructions | plain: boxes | plain [s] | plain boxes/s x instr. "
+              "| filled: boxes | filled [s] | filled boxes/s x instr. | speed-up |",
+              "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in data["narrow_frontier"]:
+        a, b = r["plain"], r["filled"]
+        lines.append(f"| {r['states']} | {r['instructions']} | {a['boxes']} | {a['bnb_s']:.3g} | "
+                     f"{a['rate_x_instructions']:.3g} | {b['boxes']} | {b['bnb_s']:.3g} | "
+                     f"{b['rate_x_instructions']:.3g} | {r['speedup']:.2g} |")
     return "\n".join(lines) + "\n"
 
 
@@ -247,7 +287,9 @@ def main(argv=None) -> int:
             "proofs": bench_proofs(repeats), "region": bench_region(repeats),
             "dimensions": bench_dimensions(dims, repeats),
             "expression_size": bench_expression_size([2, 4] if args.short else [2, 4, 8, 12, 16],
-                                                     repeats)}
+                                                     repeats),
+            "narrow_frontier": bench_narrow_frontier([4, 8] if args.short else [4, 8, 12, 16],
+                                                     1 if args.short else 2)}
     md = markdown(data)
     atomic_write_text(args.out / "verify_benchmark.json", json.dumps(data, indent=2) + "\n")
     atomic_write_text(args.out / "verify_benchmark.md", md)

@@ -61,6 +61,21 @@ def test_identity_prover_is_exact():
     assert not is_identically_zero(ca.atan(x) - x)
 
 
+def test_shared_identity_walk_proves_each_output_alone():
+    """are_identically_zero (one walk of many outputs) answers as is_identically_zero does for
+    each: a failing, a non-finite or a too-large output does not change the others' answers."""
+    from ehopt.verify.identity import are_identically_zero, is_identically_zero
+
+    x, y, g = ca.SX.sym("x"), ca.SX.sym("y"), ca.SX.sym("g")
+    P = 1 + x**2 + g * y
+    big = (1 + x + y + g) ** 12
+    exprs = [x * (y / x) - y, ca.atan(x) - x, (P + 3 * x) * (y / P) - y - 3 * x * y / P,
+             x * (y / x) - y + 1e-300 * x, x / (y - y), big - big + x, ca.SX(0)]
+    alone = [bool(is_identically_zero(e, max_terms=200)) for e in exprs]
+    assert alone == [True, False, True, False, False, False, True]
+    assert [bool(p) for p in are_identically_zero(exprs, max_terms=200)] == alone
+
+
 def test_reductions_are_proven_not_sampled(monkeypatch):
     """The proofs' reductions are identities; a term of relative size 1e-20 that the sampled guard
     (tolerance 1e-9) cannot see leaves that equation evidence only."""

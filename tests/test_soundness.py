@@ -309,3 +309,44 @@ def test_soundness_campaign(piece, kind, gain, px, pw, law):
     test_certified_random_claims_have_no_exact_counterexample.hypothesis.inner_test(
         piece, kind, gain)
     test_eliminations_never_certify_a_claim_some_w_violates.hypothesis.inner_test(px, pw, law)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 5), st.integers(1, 200), st.integers(0, 2**31 - 1))
+def test_filled_splits_tile_their_box(n, fill, seed):
+    """The branch-and-bound's filled splits (several bisections of one box in one step) cover
+    each parent exactly: every child inside its parent, volumes adding up to the parent's."""
+    from ehopt.verify.bnb import _fill, _split
+
+    rng = np.random.default_rng(seed)
+    k = int(rng.integers(1, 4))
+    lo = rng.uniform(-2, 0, (n, k))
+    hi = lo + rng.uniform(0, 2, (n, k)) * (rng.random((n, k)) < 0.8)  # some fixed dimensions
+    g_lo = rng.normal(size=(n, k))
+    g_hi = g_lo + rng.uniform(0, 1, (n, k))
+    scale = np.ones(n)
+    width0 = np.full(n, 1.0)
+    cont = rng.random(k) < 0.5
+    lo1, hi1, lo2, hi2, tiny = _split(g_lo, g_hi, lo, hi, scale, width0, cont)
+    assume(not tiny.any())
+    clo, chi, depth = _fill(g_lo, g_hi, np.hstack([lo1, lo2]), np.hstack([hi1, hi2]),
+                            np.ones(2 * k, dtype=int), cont, scale, width0, fill)
+    reps = clo.shape[1] // k
+    assert clo.shape[1] == k * reps and reps in (2, 4, 8, 16, 32, 64) and depth.max() <= 6
+    assert reps >= 64 or k * reps >= fill
+    for c in range(clo.shape[1]):
+        p = c % k
+        assert np.all(clo[:, c] >= lo[:, p]) and np.all(chi[:, c] <= hi[:, p])
+        assert np.all(clo[:, c] <= chi[:, c])
+    for p in range(k):
+        kids = np.arange(p, clo.shape[1], k)
+        w = np.where(hi[:, p] > lo[:, p], 1.0, 0.0)  # fixed dimensions count as 1
+        vol = np.prod(np.where(w > 0, hi[:, p] - lo[:, p], 1.0))
+        kid_vol = sum(np.prod(np.where(w > 0, chi[:, c] - clo[:, c], 1.0)) for c in kids)
+        assert kid_vol == pytest.approx(vol, rel=1e-12)
+        # no overlap of positive volume: pairwise intersections are faces at most
+        for i in kids:
+            for j in kids:
+                if i < j:
+                    inter = np.minimum(chi[:, i], chi[:, j]) - np.maximum(clo[:, i], clo[:, j])
+                    assert np.any(inter[w > 0] <= 0) or not (w > 0).any()

@@ -111,6 +111,7 @@ def branch_and_bound(
     max_boxes: int = 2_000_000,
     max_seconds: float = 120.0,
     batch: int = 4096,
+    fill: int = 64,
     progress=None,
 ) -> BnBOutcome:
     """Prove or refute ``problem`` (a :class:`~ehopt.verify.claims.Problem`) by interval B&B.
@@ -123,6 +124,13 @@ def branch_and_bound(
         Budget; when exhausted the outcome is undecided.
     batch : int
         Boxes evaluated per vectorised interval call.
+    fill : int
+        While a batch's open boxes would give fewer than ``fill`` children, each is split
+        again (up to :data:`_FILL_ROUNDS` bisections in all), so the next call holds about
+        ``fill`` boxes: a call costs about the same per instruction for 1 box as for 100, so a
+        narrow frontier (a claim closed in a few dozen boxes, a corner) pays the call's
+        overhead once per several bisection levels instead of once per level. 1: plain
+        bisection (one split per box and call).
     progress : callable, optional
         Called as ``progress(processed, remaining_volume_fraction)`` after each batch.
     """
@@ -234,17 +242,21 @@ def branch_and_bound(
                 queue_depth.append(depth[changed])
                 lo, hi, depth = lo[:, ~changed], hi[:, ~changed], depth[~changed]
                 g_lo, g_hi = g_lo[:, ~changed], g_hi[:, ~changed]
-            lo1, hi1, lo2, hi2, tiny = _split(g_lo, g_hi, lo, hi, scale, width0,
-                                              continuous[~changed])
+            continuous = continuous[~changed]
+            lo1, hi1, lo2, hi2, tiny = _split(g_lo, g_hi, lo, hi, scale, width0, continuous)
             if tiny.any():  # cannot be split further in floating point: give up on these
                 leaves.add("open", lo[:, tiny], hi[:, tiny])
                 stuck_lo.append(lo[:, tiny])
                 stuck_hi.append(hi[:, tiny])
             keep = ~tiny
             if keep.any():
-                queue_lo.append(np.hstack([lo1[:, keep], lo2[:, keep]]))
-                queue_hi.append(np.hstack([hi1[:, keep], hi2[:, keep]]))
-                queue_depth.append(np.concatenate([depth[keep] + 1, depth[keep] + 1]))
+                parts = _fill(g_lo[:, keep], g_hi[:, keep], np.hstack([lo1[:, keep], lo2[:, keep]]),
+                              np.hstack([hi1[:, keep], hi2[:, keep]]),
+                              np.concatenate([depth[keep] + 1, depth[keep] + 1]),
+                              continuous[keep], scale, width0, fill)
+                queue_lo.append(parts[0])
+                queue_hi.append(parts[1])
+                queue_depth.append(parts[2])
         if progress is not None:
             progress(out.processed, None)
         if queue_lo and out.processed >= max_boxes:
@@ -360,6 +372,30 @@ def _split(g_lo, g_hi, lo, hi, scale, width0, continuous):
     hi1[dim, cols] = mid
     lo2[dim, cols] = mid
     return lo1, hi1, lo2, hi2, tiny
+
+
+_FILL_ROUNDS = 6  # bisections of one box in one step at most (64 children)
+
+
+def _fill(g_lo, g_hi, lo, hi, depth, continuous, scale, width0, fill):
+    """Split the children ``lo, hi`` (of k parents whose gradient enclosures are ``g_lo, g_hi``,
+    columns ``[first children, second children]``) again while there are fewer than ``fill``
+    of them. A parent's gradient enclosure also encloses the gradient over each child, so the
+    smear rule still picks a sensible dimension; the children of each round cover their box
+    exactly as plain bisection does (any split is sound). Boxes too small to split are left
+    as they are (evaluated, then given up on if open)."""
+    reps = 2
+    while lo.shape[1] < fill and reps < 2**_FILL_ROUNDS:
+        gl, gh = np.tile(g_lo, reps), np.tile(g_hi, reps)
+        cont = np.tile(continuous, reps)
+        lo1, hi1, lo2, hi2, tiny = _split(gl, gh, lo, hi, scale, width0, cont)
+        if tiny.any():
+            break
+        # children ordered [round-1 children, round-2 children]: column c has parent c mod k
+        lo, hi = np.hstack([lo1, lo2]), np.hstack([hi1, hi2])
+        depth = np.concatenate([depth + 1, depth + 1])
+        reps *= 2
+    return lo, hi, depth
 
 
 def _width(lo, hi):

@@ -50,9 +50,13 @@ def _evaluate(problem, Z: np.ndarray, chunk: int = 8192):
         check("sampling")
         block = Z[:, k : k + chunk]
         m = block.shape[1]
-        if m < chunk:
-            block = np.hstack([block, np.repeat(block[:, :1], chunk - m, axis=1)])
-        c, nb = fn(block)
+        f = fn
+        if m < chunk:  # a short last chunk (2^14 points and the corners): padded to 2^j only
+            size = 1 << max(0, (m - 1).bit_length())
+            f = fn if size >= chunk else problem.check.map(size, "serial")
+            block = np.hstack([block, np.repeat(block[:, :1], (chunk if f is fn else size) - m,
+                                                axis=1)])
+        c, nb = f(block)
         conds.append(np.asarray(c).ravel()[:m])
         neighs.append(np.asarray(nb).ravel()[:m])
     return np.concatenate(conds), np.concatenate(neighs)

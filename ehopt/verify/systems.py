@@ -298,9 +298,11 @@ def _sample_physical(rng, d, P: dict, G: dict, law_states: list[str]) -> dict:
         "d1_hat": rng.uniform(-60, 60),
         "u_applied": rng.uniform(-5, 5),
     }
-    for name in law_states:  # d's law state names (_law_state_names: slow to take per point)
-        if name.startswith("w_"):
-            vals[name] = rng.normal() * 1e6 + (2e6 if name.startswith("w_g") else 0.0)
+    # d's law state names (_law_state_names: slow to take per point); one draw of all the
+    # weights gives the same numbers as one draw per weight
+    weights = [name for name in law_states if name.startswith("w_")]
+    for name, z in zip(weights, rng.normal(size=len(weights)).tolist()):
+        vals[name] = z * 1e6 + (2e6 if name.startswith("w_g") else 0.0)
     for k, v in P.items():
         vals[f"nominal.{k}"] = v
     for k, v in G.items():
