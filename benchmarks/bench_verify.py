@@ -153,10 +153,12 @@ def bench_expression_size(sizes: list[int], repeats: int) -> list[dict]:
 
 def bench_narrow_frontier(sizes: list[int], repeats: int) -> list[dict]:
     """A claim closed in a few dozen boxes (``long_claim(n, 0.12)``), its branch-and-bound run
-    with plain bisection (``fill=1``: each call holds the 1, 2, 4, ... boxes of one tree level,
-    so it pays the per-instruction overhead of a call per level) and with the default filled
-    splits (each open box of a small batch bisected up to 6 times, the next call holds about 64
-    boxes), in the same run."""
+    as before issue 14 point 7 (``fill=1, combine_below=0``: plain bisection, each call holds
+    the 1, 2, 4, ... boxes of one tree level, and the condition and its gradient are two calls,
+    so each level pays the per-instruction overhead of two calls) and with the defaults (filled
+    splits: each open box of a small batch bisected up to 6 times, so the next call holds
+    about 64 boxes; condition and gradient in one walk for batches up to 256 boxes), in the
+    same run."""
     from ehopt.verify.bnb import branch_and_bound
 
     rows = []
@@ -166,8 +168,7 @@ def bench_narrow_frontier(sizes: list[int], repeats: int) -> list[dict]:
         instr = (sound.check_function().n_instructions()
                  + sound.gradient_function().n_instructions())
         row = {"states": n, "instructions": instr}
-        for key, fill in (("plain", 1), ("filled", None)):
-            kw = {} if fill is None else {"fill": fill}
+        for key, kw in (("plain", {"fill": 1, "combine_below": 0}), ("filled", {})):
             wall, out = _best(lambda kw=kw, p=problem: branch_and_bound(p, max_seconds=300, **kw),
                               repeats)
             row[key] = {"status": out.status, "boxes": out.processed, "bnb_s": wall,
@@ -261,7 +262,8 @@ def markdown(data: dict) -> str:
                      f"{r['s_per_box_at_256']:.3g} | "
                      f"{r['us_per_box_instruction_at_256']:.3g} |")
     lines += ["", "Narrow frontier (`long_claim(n, 0.12)`, closed in a few dozen boxes): "
-              "branch-and-bound with plain bisection against filled splits, same run:", "",
+              "the branch-and-bound as before (plain: `fill=1, combine_below=0`) and now "
+              "(filled splits, condition and gradient in one walk), same run:", "",
               "| n | instructions | plain: boxes | plain [s] | plain boxes/s x instr. "
               "| filled: boxes | filled [s] | filled boxes/s x instr. | speed-up |",
               "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]

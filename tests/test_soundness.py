@@ -350,3 +350,30 @@ def test_filled_splits_tile_their_box(n, fill, seed):
                 if i < j:
                     inter = np.minimum(chi[:, i], chi[:, j]) - np.maximum(clo[:, i], clo[:, j])
                     assert np.any(inter[w > 0] <= 0) or not (w > 0).any()
+
+
+@pytest.mark.parametrize("path", ["true/kink-max-of-quadratics", "false/jump-in-v-atan2",
+                                  "false/domain-sqrt-squared", "false/overflow-twice-input",
+                                  "false/jump-edge-sign"])
+def test_one_walk_of_condition_and_gradient_encloses_as_two(path):
+    """The branch-and-bound's combined walk (condition and gradient in one Function, for small
+    batches) gives bit for bit the bounds and flags of the two Functions it replaces."""
+    sound = load_claim(HERE / "claims" / f"{path}.toml").build().sound
+    F = IntervalFunction(sound.check_function(), track_jumps=True)
+    G = IntervalFunction(sound.gradient_function())
+    FG = IntervalFunction(sound.check_gradient_function(), track_jumps=True)
+    rng = np.random.default_rng(7)
+    n, B = len(sound.z.nonzeros()), 16
+    a, b = rng.uniform(-2, 2, (n, B)), rng.uniform(-2, 2, (n, B))
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    lo[:, :4] = hi[:, :4]  # some point boxes
+    t = np.ones(1 + len(sound.kappas))
+    args = ([lo, sound.p_lo[:, None], -t], [hi, sound.p_hi[:, None], t])
+    one, two = FG(*args), F(*args)
+    (g_lo,), (g_hi,) = G([lo, sound.p_lo[:, None]], [hi, sound.p_hi[:, None]])
+    for side in (0, 1):
+        for j in range(4):
+            assert np.array_equal(one[side][j], two[side][j])
+    assert np.array_equal(one[0][4], g_lo) and np.array_equal(one[1][4], g_hi)
+    for j in range(4):
+        assert np.array_equal(FG.jumps[j], F.jumps[j])

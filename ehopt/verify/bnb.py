@@ -112,6 +112,7 @@ def branch_and_bound(
     max_seconds: float = 120.0,
     batch: int = 4096,
     fill: int = 64,
+    combine_below: int = 256,
     progress=None,
 ) -> BnBOutcome:
     """Prove or refute ``problem`` (a :class:`~ehopt.verify.claims.Problem`) by interval B&B.
@@ -131,6 +132,11 @@ def branch_and_bound(
         narrow frontier (a claim closed in a few dozen boxes, a corner) pays the call's
         overhead once per several bisection levels instead of once per level. 1: plain
         bisection (one split per box and call).
+    combine_below : int
+        Batches of at most this many boxes get the condition and its gradient from one walk
+        of a Function with both (they share most nodes: one call's overhead instead of two);
+        larger ones the gradient on the open boxes only. 0: always separate. Either way the
+        enclosures are the same (an interval depends only on its node's operands).
     progress : callable, optional
         Called as ``progress(processed, remaining_volume_fraction)`` after each batch.
     """
@@ -140,6 +146,10 @@ def branch_and_bound(
     # the exact form: constants as symbols with their enclosures, domain conditions as outputs
     F = IntervalFunction(sound.check_function(), track_jumps=True)
     Gi = IntervalFunction(sound.gradient_function())
+    # small batches: condition and gradient in one walk (a call costs about the same per
+    # instruction for 1 box as for a few hundred, and the two programs share most nodes); big
+    # ones: the gradient only on the open boxes
+    FG = IntervalFunction(sound.check_gradient_function(), track_jumps=True)
     p_lo, p_hi = sound.p_lo[:, None], sound.p_hi[:, None]
     # V continuous on a neighbourhood of the closed box, not only on it (issue 14 point 2): a
     # state fixed at a jump of V, or a face on one, leaves every comparison constant on the box
@@ -195,17 +205,19 @@ def branch_and_bound(
         B = lo.shape[1]
         out.processed += B
         out.max_depth = max(out.max_depth, int(depth.max()))
-        f_out = F([lo, p_lo, t_lo], [hi, p_hi, t_hi])
+        small = B <= combine_below
+        f_out = (FG if small else F)([lo, p_lo, t_lo], [hi, p_hi, t_hi])
+        jumps = (FG if small else F).jumps
         (c_lo, n_lo, d_lo), (c_hi, n_hi, d_hi) = _triple(f_out)
         # every domain condition of the claim as written holds on the whole box
         domain_ok = np.all(np.where(dom_strict, d_lo > 0, d_lo >= 0), axis=0)
         # V proven continuous on the box: the derivative of a V that jumps (sign, a comparison,
         # if_else, atan2's cut) says nothing about V along trajectories, which cross the jump
-        v_ok = ~F.jumps[3][0]
+        v_ok = ~jumps[3][0]
         if VJ is not None:
             VJ([_down(lo), p_lo, t_lo], [_up(hi), p_hi, t_hi])
             v_ok &= ~VJ.jumps[0][0]
-        continuous = (~F.jumps[0][0] & np.isfinite(c_lo) & np.isfinite(c_hi) & domain_ok
+        continuous = (~jumps[0][0] & np.isfinite(c_lo) & np.isfinite(c_hi) & domain_ok
                       & v_ok)
         excluded = domain_ok & ((n_hi <= level) if problem.strict else np.zeros(B, dtype=bool))
         proven = domain_ok & v_ok & ~excluded & ((c_hi < 0) if problem.strict else (c_hi <= 0))
@@ -220,6 +232,8 @@ def branch_and_bound(
         leaves.add("proven", lo[:, proven], hi[:, proven])
         if open_.any():
             lo, hi, depth = lo[:, open_], hi[:, open_], depth[open_]
+            if small:
+                g_lo, g_hi = f_out[0][4][:, open_], f_out[1][4][:, open_]
             continuous = continuous[open_]
             cex = _counterexample(problem, (point, dom_point, dom_strict), lo, hi, batch,
                                   confirm_budget)
@@ -234,7 +248,8 @@ def branch_and_bound(
             # a derivative says nothing across a jump of sign, if_else, a comparison, atan2...
             # one gradient enclosure per box serves both the collapse and the split (it is the
             # costliest evaluation: about the condition's size again, issue 14 point 7)
-            (g_lo,), (g_hi,) = Gi([lo, p_lo], [hi, p_hi])
+            if not small:
+                (g_lo,), (g_hi,) = Gi([lo, p_lo], [hi, p_hi])
             lo, hi, changed = _collapse(g_lo, g_hi, lo, hi, collapsible, continuous)
             if changed.any():  # a face of the box: evaluate it again before splitting
                 queue_lo.append(lo[:, changed])

@@ -180,9 +180,12 @@ class SoundForm:
         V is there for its continuity flags only: a box is proven only where V is proven
         continuous (a derivative of a V that jumps says nothing about V along trajectories).
         """
-        dom = ca.vertcat(*self.domain) if self.domain else ca.SX(1.0)
         return ca.Function("sound", [self.z, self.p, ca.vertcat(ELIMINATED, *self.kappas)],
-                           [self.condition_iv, self.neighbourhood, dom, self.lyapunov])
+                           self._check_outputs())
+
+    def _check_outputs(self) -> list:
+        dom = ca.vertcat(*self.domain) if self.domain else ca.SX(1.0)
+        return [self.condition_iv, self.neighbourhood, dom, self.lyapunov]
 
     def domain_point_function(self) -> ca.Function:
         """z -> domain margins in floating point (constants at their nearest doubles)."""
@@ -193,6 +196,15 @@ class SoundForm:
     def gradient_function(self) -> ca.Function:
         return ca.Function("sound_grad", [self.z, self.p],
                            [ca.gradient(self.condition, self.z)])
+
+    def check_gradient_function(self) -> ca.Function:
+        """:meth:`check_function`'s outputs and then :meth:`gradient_function`'s, in one
+        Function: the two share most of their nodes, and one interval walk of both costs a
+        small batch one call's overhead instead of two (each output's enclosure is the same as
+        from its own Function: an interval depends only on its node's operands)."""
+        return ca.Function("sound_and_grad",
+                           [self.z, self.p, ca.vertcat(ELIMINATED, *self.kappas)],
+                           [*self._check_outputs(), ca.gradient(self.condition, self.z)])
 
     @property
     def exact_fn(self) -> ExactFunction:
