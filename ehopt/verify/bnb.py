@@ -133,10 +133,11 @@ def branch_and_bound(
         overhead once per several bisection levels instead of once per level. 1: plain
         bisection (one split per box and call).
     combine_below : int
-        Batches of at most this many boxes get the condition and its gradient from one walk
-        of a Function with both (they share most nodes: one call's overhead instead of two);
-        larger ones the gradient on the open boxes only. 0: always separate. Either way the
-        enclosures are the same (an interval depends only on its node's operands).
+        Batches of at most this many boxes, after a batch that left most of its boxes open,
+        get the condition and its gradient from one walk of a Function with both (they share
+        most nodes: one call's overhead instead of two); other batches the gradient on the
+        open boxes only. 0: always separate. Either way the enclosures are the same (an
+        interval depends only on its node's operands).
     progress : callable, optional
         Called as ``progress(processed, remaining_volume_fraction)`` after each batch.
     """
@@ -179,6 +180,7 @@ def branch_and_bound(
     out = BnBOutcome(status="undecided")
     leaves = _LeafSample()
     level = problem.level
+    open_share = 0.0  # of the last batch's boxes, the share left open
 
     def finish(status: str, reason: str, cex=None):
         out.status, out.reason, out.counterexample = status, reason, cex
@@ -205,7 +207,9 @@ def branch_and_bound(
         B = lo.shape[1]
         out.processed += B
         out.max_depth = max(out.max_depth, int(depth.max()))
-        small = B <= combine_below
+        # combined only where the gradient will likely be needed: the last batch left most of
+        # its boxes open (the first box is evaluated alone: a claim proven on it pays nothing)
+        small = B <= combine_below and open_share > 0.5
         f_out = (FG if small else F)([lo, p_lo, t_lo], [hi, p_hi, t_hi])
         jumps = (FG if small else F).jumps
         (c_lo, n_lo, d_lo), (c_hi, n_hi, d_hi) = _triple(f_out)
@@ -226,6 +230,7 @@ def branch_and_bound(
             excluded |= outside
             proven &= ~outside
         open_ = ~(excluded | proven)
+        open_share = float(open_.mean())
         out.excluded += int(excluded.sum())
         out.proven += int(proven.sum())
         leaves.add("excluded", lo[:, excluded], hi[:, excluded])
