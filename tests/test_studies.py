@@ -66,6 +66,8 @@ def test_verification_benchmark_short(tmp_path):
     assert [r["states"] for r in sizes] == [2, 4] and all(r["status"] == "certified"
                                                           for r in sizes)
     assert sizes[1]["instructions"] > sizes[0]["instructions"] > 0
+    assert all(r["plain"]["status"] == r["filled"]["status"] == "certified"
+               for r in data["narrow_frontier"])  # before and after issue 14 point 7, one run
     assert [r["status"] for r in data["dimensions"]] == ["certified"] * len(data["dimensions"])
     region = data["region"]
     assert region["certified"] <= region["true_level"] <= region["refuted"]
