@@ -18,6 +18,10 @@ What is measured, on the high-speed scenario (20 s; ``--short``: 2 s and 1 s):
   against a tight reference (LSODA, rtol 1e-12, numpy model), itself checked against DOP853.
 * **rbfsmeso-corrected loop** (61 states): ehopt RK4 vs solve_ivp LSODA on the CasADi Function,
   without and with the exact CasADi Jacobian.
+* **The C limit** (issue 17 point 2): the PID loop written by hand in C (``hand_pid.c``, RK4,
+  the same 11 values recorded per 1 kHz sample), compiled here with the system compiler, against
+  ``Simulator.run`` at dt = 1e-3 and 1e-4, timed alternately (wall and CPU time) and checked to
+  compute the same trajectory; targets 2x and 1.3x.
 * **Peak memory** (``ru_maxrss``) of a fresh process running the PID loop at dt = 1e-5, and of a
   process that only imports ehopt and casadi.
 
@@ -350,6 +354,109 @@ def bench_pid(duration: float, repeats: dict) -> dict:
     }
 
 
+# -- the C limit (issue 17 point 2) ---------------------------------------------------------------
+HAND_C = Path(__file__).resolve().parent / "hand_pid.c"
+HAND_C_FLAGS = ("-O3", "-march=native", "-fno-math-errno", "-fPIC", "-shared")
+"""The flags of ehopt's batched kernel without its vectorisation pragmas: the limit is the fastest
+plain C this compiler makes of the loop."""
+C_LIMIT_TARGETS = {"1e-3": 2.0, "1e-4": 1.3}
+"""Issue 17 point 2: Simulator.run within 2x of the hand-written C at dt = 1e-3, 1.3x at 1e-4."""
+
+
+def hand_c_parameters(plant: PlantParams, gains: PIDGains, scenario) -> np.ndarray:
+    """The parameter array of ``hand_pid_rk4`` (its enum order), from the same records."""
+    ku = (math.sqrt(2.0) * plant.discharge_coefficient * plant.area_gradient
+          / math.sqrt(plant.density) * plant.spool_gain)
+    return np.array([
+        plant.area, plant.volume_1, plant.volume_2, plant.mass, plant.viscous_damping,
+        plant.bulk_modulus, plant.leakage, ku, plant.supply_pressure, plant.return_pressure,
+        plant.friction_amplitude, plant.friction_velocity, plant.input_limit,
+        plant.orifice_transition**2, scenario.amplitude, 2 * math.pi * scenario.frequency,
+        scenario.softstart_rate, scenario.load_step, scenario.load_step_start,
+        scenario.load_step_rate, scenario.load_sine, 2 * math.pi * scenario.load_sine_frequency,
+        scenario.load_sine_start, scenario.load_sign, gains.kp, gains.ki, gains.kd,
+    ], dtype=float)
+
+
+def load_hand_c(folder: Path) -> tuple[Callable, float, str]:
+    """Compile ``hand_pid.c`` with the system compiler; (runner, compile seconds, command)."""
+    import ctypes
+    import shlex
+
+    cc = compiler()
+    if cc is None:
+        raise RuntimeError("no C compiler: the C limit cannot be measured")
+    lib = folder / "hand_pid.so"
+    argv = [*shlex.split(cc), *HAND_C_FLAGS, str(HAND_C), "-o", str(lib), "-lm"]
+    start = time.perf_counter()
+    subprocess.run(argv, check=True, capture_output=True, text=True)
+    compile_s = time.perf_counter() - start
+    ptr = ctypes.POINTER(ctypes.c_double)
+    fn = ctypes.CDLL(str(lib)).hand_pid_rk4
+    fn.restype = ctypes.c_int
+    fn.argtypes = [ptr, ctypes.c_double, ctypes.c_long, ctypes.c_long, ptr, ptr]
+
+    def run(q: np.ndarray, x0: np.ndarray, dt: float, n_out: int, n_sub: int) -> np.ndarray:
+        """States and outputs at the 1 kHz samples after t = 0, shape (n_out, 11)."""
+        x = np.array(x0, dtype=float)
+        Y = np.empty((n_out, 11))
+        fn(q.ctypes.data_as(ptr), dt, n_out, n_sub, x.ctypes.data_as(ptr), Y.ctypes.data_as(ptr))
+        return Y
+
+    return run, compile_s, " ".join(shlex.quote(a) for a in argv[:-4] + ["hand_pid.c"])
+
+
+def bench_c_limit(duration: float, repeats: int, folder: Path) -> dict:
+    """ehopt's ``Simulator.run`` against the hand-written C RK4 of the PID loop, same run.
+
+    Both record the same 11 values per 1 kHz sample; the two are timed alternately (best of
+    ``repeats`` each, wall and CPU time: on a shared machine the CPU time is the steadier) so
+    that both see the same machine load, and their trajectories are compared (max |dy|, and the
+    largest difference of any recorded value relative to its scale).
+    """
+    plant, scenario, gains = PlantParams(), load_scenario(SCENARIO), PID_GAINS
+    run_c, compile_s, command = load_hand_c(folder)
+    q = hand_c_parameters(plant, gains, scenario)
+    n_out = round(duration / OUTPUT_DT)
+    out: dict = {"compile_s": compile_s, "compiler": command, "duration_s": n_out * OUTPUT_DT,
+                 "targets": C_LIMIT_TARGETS, "runs": {}}
+    for label, dt in (("1e-3", 1e-3), ("1e-4", 1e-4)):
+        _log(f"c limit: dt {label}")
+        sim = Simulator("pid", dt=dt, method="rk4")
+        x0 = sim.loop.initial_state(plant, gains, scenario)
+        n_sub = sim.n_sub
+        res = sim.run(plant, gains, scenario, duration=duration)  # warm: loaded, first call done
+        Yc = run_c(q, x0, dt, n_out, n_sub)
+        walls_c, walls_e, cpu_c, cpu_e = [], [], [], []
+        for _ in range(max(1, repeats)):
+            start, cpu = time.perf_counter(), time.process_time()
+            run_c(q, x0, dt, n_out, n_sub)
+            walls_c.append(time.perf_counter() - start)
+            cpu_c.append(time.process_time() - cpu)
+            start, cpu = time.perf_counter(), time.process_time()
+            res = sim.run(plant, gains, scenario, duration=duration)
+            walls_e.append(time.perf_counter() - start)
+            cpu_e.append(time.process_time() - cpu)
+        Ye = np.hstack([res.states, res.outputs])[1:]
+        names = sim.loop.state_names + sim.loop.output_names
+        scale = np.max(np.abs(Ye), axis=0)
+        rel = np.max(np.abs(Yc - Ye), axis=0) / np.where(scale > 0, scale, 1.0)
+        out["runs"][label] = {
+            "dt": dt, "steps": n_out * n_sub, "status": res.status, "backend": sim.backend,
+            "backend_detail": sim.backend_detail,
+            "c_wall_s": min(walls_c), "c_wall_s_all": walls_c,
+            "ehopt_wall_s": min(walls_e), "ehopt_wall_s_all": walls_e,
+            "c_cpu_s": min(cpu_c), "ehopt_cpu_s": min(cpu_e),
+            "ehopt_over_c": _ratio(min(walls_e), min(walls_c)),
+            "ehopt_over_c_cpu": _ratio(min(cpu_e), min(cpu_c)),
+            "within_target": _ratio(min(walls_e), min(walls_c)) <= C_LIMIT_TARGETS[label],
+            "max_abs_dy_um": float(np.max(np.abs(Yc[:, 0] - Ye[:, 0])) * UM),
+            "max_rel_diff": float(np.max(rel)),
+            "max_rel_diff_by_column": dict(zip(names, rel.tolist(), strict=True)),
+        }
+    return out
+
+
 # -- rbfsmeso-corrected loop ---------------------------------------------------------------------
 def rbf_atol(state_names: tuple[str, ...]) -> np.ndarray:
     """Absolute tolerances of the 61 rbfsmeso-corrected states, by name.
@@ -604,6 +711,21 @@ def render_markdown(data: dict) -> str:
         dy = "(basis)" if key == rbf["accuracy_basis"] else _fmt(q["max_abs_dy_um"])
         lines.append(f"| {label} | {step} | {_fmt(q['wall_s'])} | "
                      f"{_fmt(_ratio(q['wall_s'], rb))}x | {dy} |")
+    lim = data["c_limit"]
+    lines += [
+        "",
+        f"**The C limit** (issue 17 point 2): the PID loop by hand in C (`benchmarks/hand_pid.c`, "
+        f"RK4, the same 11 values recorded at 1 kHz, `{lim['compiler']}`), against ehopt's "
+        f"`Simulator.run`, {lim['duration_s']:g} s, timed alternately in this run",
+        "",
+        "| dt | hand C [s] | ehopt [s] | ehopt / C (wall) | ehopt / C (CPU) | target | "
+        "max rel. diff |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for label, r in lim["runs"].items():
+        lines.append(f"| {label} | {_fmt(r['c_wall_s'])} | {_fmt(r['ehopt_wall_s'])} | "
+                     f"{_fmt(r['ehopt_over_c'])}x | {_fmt(r['ehopt_over_c_cpu'])}x | "
+                     f"{lim['targets'][label]:g}x | {_fmt(r['max_rel_diff'])} |")
     lines += [
         "",
         f"ehopt at dt 1e-4 and 1e-5 agree within "
@@ -647,10 +769,12 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.short:
         durations = {"pid": 2.0, "rbf": 1.0}
-        repeats = {"ehopt": 3, "ehopt_slow": 1, "scipy": 1, "control": 1, "scipy_slow": 1}
+        repeats = {"ehopt": 3, "ehopt_slow": 1, "scipy": 1, "control": 1, "scipy_slow": 1,
+                   "c_limit": 3}
     else:
         durations = {"pid": 20.0, "rbf": 20.0}
-        repeats = {"ehopt": 5, "ehopt_slow": 2, "scipy": 3, "control": 3, "scipy_slow": 2}
+        repeats = {"ehopt": 5, "ehopt_slow": 2, "scipy": 3, "control": 3, "scipy_slow": 2,
+                   "c_limit": 15}
 
     # An empty compile cache, so compile_s is a first-use figure; cache_dir() reads the variable
     # on every call and the subprocesses of the memory measurement inherit it (warm by then).
@@ -670,6 +794,7 @@ def main(argv: list[str] | None = None) -> int:
         data["pid"] = bench_pid(durations["pid"], repeats)
         data["rbfsmeso_corrected"] = bench_rbf(durations["rbf"], repeats)
         data["memory"] = bench_memory(durations["pid"])
+        data["c_limit"] = bench_c_limit(durations["pid"], repeats["c_limit"], Path(cache))
     finally:
         shutil.rmtree(cache, ignore_errors=True)
     pid = data["pid"]
@@ -680,6 +805,8 @@ def main(argv: list[str] | None = None) -> int:
         "ehopt_dt5e-4_20x_faster_than_solve_ivp":
             pid["ratios"]["solve_ivp_lsoda_numpy/ehopt_rk4_dt5e-4"] >= 20.0,
         "peak_rss_dt1e-5_under_200MB": data["memory"]["pid_dt1e-5"]["peak_rss_mb"] < 200.0,
+        **{f"ehopt_within_{C_LIMIT_TARGETS[k]:g}x_of_c_dt{k}": r["within_target"]
+           for k, r in data["c_limit"]["runs"].items()},
     }
     data["benchmark_wall_s"] = time.perf_counter() - started
 

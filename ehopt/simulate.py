@@ -26,15 +26,21 @@ from .closedloop import ClosedLoop, build_closed_loop
 from .controllers.base import Controller
 from .errors import InputError
 from .integrators import get_method
-from .jit import compile_functions
+from .jit import _note, compile_functions
 from .params import PlantParams
 from .progress import Progress
 from .records import Record
 from .results import SimulationResult, tracking_metrics
 from .rig.params import RigParams
+from .robust.kernel import aligned_empty
 from .scenarios import Scenario
 
-__all__ = ["Simulator", "simulate"]
+__all__ = ["Simulator", "simulate", "BACKENDS"]
+
+BACKENDS = ("auto", "native", "casadi", "vm")
+"""``native``: the batched C kernel as a batch of one (:mod:`ehopt.robust.kernel`); ``casadi``:
+CasADi's generated chunk, compiled; ``vm``: the same chunk on CasADi's virtual machine; ``auto``:
+the first that works, in that order, with a one-line note when it falls back."""
 
 
 def _positive(name: str, value: float, unit: str = "s") -> float:
@@ -63,8 +69,8 @@ class Simulator:
         Interval between recorded samples [s]; rounded to a whole number of steps.
     chunk : int
         Output samples advanced per compiled call.
-    backend : {"auto", "native", "vm"}
-        Compiled C (cached on disk) or CasADi's virtual machine.
+    backend : {"auto", "native", "casadi", "vm"}
+        See :data:`BACKENDS`; compiled code is cached on disk.
     rtol, atol : float
         Tolerances of the adaptive method.
     rig : RigParams, optional
@@ -102,16 +108,29 @@ class Simulator:
         if self.chunk < 1:
             raise InputError("chunk", chunk, "a whole number >= 1")
         self.rtol, self.atol = rtol, atol
-        self._sampled = None
+        self._sampled = self._kernel = self._times = None
+        if backend not in BACKENDS:
+            raise InputError("backend", backend, f"one of {', '.join(BACKENDS)}")
         if not self.rig.is_ideal:
             self._init_sampled(loop, backend)
             self.setup_s = time.perf_counter() - setup_start
             return
         self.loop = loop if isinstance(loop, ClosedLoop) else build_closed_loop(loop)
-        if self._fixed is not None:
-            compiled = compile_functions([self._chunk_function()], name="sim", backend=backend)
+        why_not = None
+        if self._fixed is not None and backend in ("auto", "native"):
+            self._kernel, why_not = self._single_kernel(backend)
+        if self._kernel is not None:
+            self.backend = "native"
+            self.compile_s = self._kernel.compile_s
+            how = "cached" if self.compile_s == 0 else f"compiled now in {self.compile_s:.3g} s"
+            self.backend_detail = f"C kernel, a batch of one run ({how})"
+        elif self._fixed is not None:
+            compiled = compile_functions([self._chunk_function()], name="sim",
+                                         backend="vm" if backend == "vm" else "auto")
             self._run_chunk = compiled.functions["chunk"]
-            self.backend = compiled.backend
+            self.backend = "casadi" if compiled.backend == "native" else compiled.backend
+            if why_not and self.backend == "casadi":  # else jit's note said why already
+                _note(f"{why_not}; single runs use CasADi's compiled code instead")
             self.compile_s = compiled.compile_s
             self.backend_detail = compiled.describe()
         else:
@@ -123,6 +142,20 @@ class Simulator:
         self.setup_s = time.perf_counter() - setup_start
 
     # -- building ----------------------------------------------------------------------------------
+    def _single_kernel(self, backend: str):
+        """The one-lane C kernel recording every state and output; or None and why not."""
+        from .errors import CompileError
+        from .robust.kernel import build_kernel
+
+        try:
+            return build_kernel(self.loop, self._fixed,
+                                self.loop.state_names + self.loop.output_names, name="single",
+                                lanes=False), None
+        except CompileError as exc:
+            if backend == "native":
+                raise
+            return None, str(exc)
+
     def _init_sampled(self, loop, backend: str) -> None:
         from .rig.sampled import SampledChunks
 
@@ -131,7 +164,7 @@ class Simulator:
                              "rig effects (the controller is sampled)")
         controller = loop.controller if isinstance(loop, ClosedLoop) else loop
         self._sampled = SampledChunks(controller, self.rig, self._fixed, self.dt, self.n_sub,
-                                      self.chunk, backend)
+                                      self.chunk, "auto" if backend == "casadi" else backend)
         self.loop = self._sampled.loop
         self.chunk = self._sampled.chunk
         self.backend, self.compile_s = self._sampled.backend, self._sampled.compile_s
@@ -262,25 +295,40 @@ class Simulator:
         p_lo, p_hi = plant.return_pressure - tol, plant.supply_pressure + tol
 
         n_out = max(1, math.ceil(duration / self.output_dt - 1e-9))
-        n_chunks = math.ceil(n_out / self.chunk)
+        sizes = self._chunk_sizes(n_out)
         noise = None
         if self._sampled is not None:
             self._check_velocity(x, scenario, p)
-            noise = self._sampled.noise(rig, n_chunks)
+            noise = self._sampled.noise(rig, len(sizes))
+        if self._kernel is not None:
+            lane_x, lane_p = aligned_empty((x.size, 1)), aligned_empty((p.size, 1))
+            lane_x[:, 0], lane_p[:, 0] = x, p
+            buffer = np.empty((n_out + 1, self._kernel.ny, 1))  # row 0: the initial sample
+            T_run = self._kernel_times(n_out)
         y0 = np.asarray(self._out_map(x, 0.0, p)).ravel()
+        if self._kernel is not None:
+            buffer[0, :, 0] = np.concatenate([x, y0])
         times, states, outputs = [np.zeros(1)], [x[None, :]], [y0[None, :]]
         status, message, steps = "ok", "completed", 0
-        bar = Progress(n_chunks, f"{self.loop.controller.name}/{scenario.name}", enabled=progress)
-        start = time.perf_counter()
-        for k in range(n_chunks):
-            t_start = k * self.chunk * self.output_dt
-            T = t_start + self.output_dt * np.arange(self.chunk)
-            if noise is None:
+        bar = Progress(len(sizes), f"{self.loop.controller.name}/{scenario.name}",
+                       enabled=progress)
+        start, first = time.perf_counter(), 0
+        for k, keep in enumerate(sizes):
+            t_start = first * self.output_dt
+            if self._kernel is not None:  # the state advances in lane_x, outputs into the buffer
+                # the times and signals of `chunk`-sample calls, to the bit (_kernel_times)
+                T = T_run[first:first + keep]
+                XY = self._kernel.run(lane_x, lane_p, T, self.dt, self.n_sub,
+                                      Y=buffer[first + 1:first + 1 + keep],
+                                      restart=self.chunk)[:, :, 0]
+                X, Y, taken = XY[:, :x.size], XY[:, x.size:], self.n_sub * keep
+            elif noise is None:
+                T = t_start + self.output_dt * np.arange(self.chunk)
                 X, Y, taken = self._advance(x, T, p)
             else:
+                T = t_start + self.output_dt * np.arange(self.chunk)
                 X, Y = self._sampled.advance(x, t_start, noise, k, self.dt, p)
                 taken = self.n_sub * len(T)
-            keep = min(self.chunk, n_out - k * self.chunk)
             X, Y, T_end = X[:keep], Y[:keep], T[:keep] + self.output_dt
             bad, why = _first_violation(X, self.loop.state_names, p_lo, p_hi)
             if bad is not None:
@@ -293,16 +341,21 @@ class Simulator:
             steps += len(T_end) * self.n_sub if self._fixed is not None else taken
             if bad is not None:
                 break
-            x = X[-1]
+            x, first = X[-1], first + keep
             bar.update(k + 1)
         wall = time.perf_counter() - start
         bar.close()
+        t = np.concatenate(times)
+        if self._kernel is not None:  # the buffer holds them already: no copy
+            X_all, Y_all = buffer[:t.size, :x.size, 0], buffer[:t.size, x.size:, 0]
+        else:
+            X_all, Y_all = np.vstack(states), np.vstack(outputs)
         result = SimulationResult(
             status=status,
             message=message,
-            t=np.concatenate(times),
-            states=np.vstack(states),
-            outputs=np.vstack(outputs),
+            t=t,
+            states=X_all,
+            outputs=Y_all,
             state_names=self.loop.state_names,
             output_names=self.loop.output_names,
         )
@@ -322,6 +375,29 @@ class Simulator:
             "backend_detail": self.backend_detail,
         }
         return result
+
+    def _chunk_sizes(self, n_out: int) -> list[int]:
+        """Output samples per compiled call: ``chunk`` each, or for the C kernel (any length per
+        call) ``chunk``, then twice as many each call, so that a run pays few calls from Python
+        and a failing one stops within twice the samples it has run."""
+        if self._kernel is None:
+            n = math.ceil(n_out / self.chunk)
+            return [min(self.chunk, n_out - k * self.chunk) for k in range(n)]
+        sizes, size = [], self.chunk
+        while sum(sizes) < n_out:
+            sizes.append(min(size, n_out - sum(sizes)))
+            size *= 2
+        return sizes
+
+    def _kernel_times(self, n_out: int) -> np.ndarray:
+        """Start times of the output samples, rounded as the ``chunk``-sample calls of the
+        CasADi chunk compute them (chunk start ``k chunk output_dt``, plus ``j output_dt``)."""
+        if self._times is None or self._times.size != n_out:
+            i = np.arange(n_out)
+            start = (i // self.chunk * self.chunk).astype(float) * self.output_dt
+            self._times = start + self.output_dt * (i % self.chunk).astype(float)
+            self._times.flags.writeable = False
+        return self._times
 
     def _check_velocity(self, x: np.ndarray, scenario: Scenario, p: np.ndarray) -> None:
         """With ``velocity = "eso"``, refuse a law that still acts on the measured velocity."""
@@ -351,9 +427,12 @@ class Simulator:
 
 def _first_violation(X: np.ndarray, names: tuple[str, ...], p_lo: float, p_hi: float):
     """Index of the first sample with a non-finite state or a pressure out of range, and why."""
-    finite = np.isfinite(X).all(axis=1)
     i1, i2 = names.index("p1"), names.index("p2")
     pres = X[:, [i1, i2]]
+    # the common case in four reductions: a finite sum has no inf or NaN in it
+    if math.isfinite(X.sum()) and pres.min() >= p_lo and pres.max() <= p_hi:
+        return None, ""
+    finite = np.isfinite(X).all(axis=1)
     in_range = (pres >= p_lo).all(axis=1) & (pres <= p_hi).all(axis=1)
     good = finite & in_range
     if good.all():

@@ -68,6 +68,18 @@ def test_numpy_model_agrees_with_ehopt(short_run):
     assert all(value <= 1e-11 for value in rel.values()), rel
 
 
+def test_the_hand_written_c_limit_computes_ehopt_s_trajectory(short_run):
+    """The C limit of issue 17 is the same loop: every recorded value agrees (measured ~2e-13 of
+    its scale; a 1 % parameter error gives ~1e-2); ratios are reported, never asserted."""
+    data, markdown, _ = short_run
+    lim = data["c_limit"]
+    assert set(lim["runs"]) == {"1e-3", "1e-4"} and "The C limit" in markdown
+    for r in lim["runs"].values():
+        assert r["status"] == "ok" and len(r["max_rel_diff_by_column"]) == 11
+        assert r["max_rel_diff"] < 1e-9, r["max_rel_diff_by_column"]
+        assert r["c_wall_s"] > 0 and r["ehopt_over_c"] > 0
+
+
 def test_markdown_is_written_and_printed(short_run):
     _, markdown, stdout = short_run
     assert "| Simulator |" in markdown and "rbfsmeso-corrected" in markdown
