@@ -5,7 +5,7 @@ Usage::
     python benchmarks/bench_cost.py --out DIR [--short] [--identify-only]
 
 For each engine (one run through :class:`ehopt.simulate.Simulator`; a batch of 64 runs through
-:class:`ehopt.robust.batch.BatchSimulator`) and each cost class of runplan.STEP_COST_S (the
+:class:`ehopt.sim.batch.BatchSimulator`) and each cost class of runplan.STEP_COST_S (the
 5-state PID; the 61-state RBF laws; the same with the rig's sampled loop), it simulates the
 high-speed scenario for 0.4 s and 2 s (``--short``: the PID only, 0.1 s and 0.5 s, to keep it
 from rotting in the tests) after a warm-up call that compiles, and fits
@@ -43,8 +43,8 @@ from pathlib import Path
 from ehopt import PlantParams, Simulator, load_scenario
 from ehopt.controllers import get_controller
 from ehopt.rig import load_params
-from ehopt.robust.batch import BatchSimulator
 from ehopt.runplan import RUN_COST_S, STEP_COST_S, cost_class
+from ehopt.sim import BatchSimulator
 
 CASES = [("pid", "ideal"), ("rbfsmeso-corrected", "ideal"), ("pid", "rig"),
          ("rbfsmeso-corrected", "rig")]

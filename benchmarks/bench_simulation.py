@@ -422,39 +422,89 @@ def bench_c_limit(duration: float, repeats: int, folder: Path) -> dict:
                  "targets": C_LIMIT_TARGETS, "runs": {}}
     for label, dt in (("1e-3", 1e-3), ("1e-4", 1e-4)):
         _log(f"c limit: dt {label}")
-        sim = Simulator("pid", dt=dt, method="rk4")
-        x0 = sim.loop.initial_state(plant, gains, scenario)
-        n_sub = sim.n_sub
-        res = sim.run(plant, gains, scenario, duration=duration)  # warm: loaded, first call done
-        Yc = run_c(q, x0, dt, n_out, n_sub)
-        walls_c, walls_e, cpu_c, cpu_e = [], [], [], []
-        for _ in range(max(1, repeats)):
-            start, cpu = time.perf_counter(), time.process_time()
-            run_c(q, x0, dt, n_out, n_sub)
-            walls_c.append(time.perf_counter() - start)
-            cpu_c.append(time.process_time() - cpu)
-            start, cpu = time.perf_counter(), time.process_time()
-            res = sim.run(plant, gains, scenario, duration=duration)
-            walls_e.append(time.perf_counter() - start)
-            cpu_e.append(time.process_time() - cpu)
-        Ye = np.hstack([res.states, res.outputs])[1:]
-        names = sim.loop.state_names + sim.loop.output_names
-        scale = np.max(np.abs(Ye), axis=0)
-        rel = np.max(np.abs(Yc - Ye), axis=0) / np.where(scale > 0, scale, 1.0)
-        out["runs"][label] = {
-            "dt": dt, "steps": n_out * n_sub, "status": res.status, "backend": sim.backend,
-            "backend_detail": sim.backend_detail,
-            "c_wall_s": min(walls_c), "c_wall_s_all": walls_c,
-            "ehopt_wall_s": min(walls_e), "ehopt_wall_s_all": walls_e,
-            "c_cpu_s": min(cpu_c), "ehopt_cpu_s": min(cpu_e),
-            "ehopt_over_c": _ratio(min(walls_e), min(walls_c)),
-            "ehopt_over_c_cpu": _ratio(min(cpu_e), min(cpu_c)),
-            "within_target": _ratio(min(walls_e), min(walls_c)) <= C_LIMIT_TARGETS[label],
-            "max_abs_dy_um": float(np.max(np.abs(Yc[:, 0] - Ye[:, 0])) * UM),
-            "max_rel_diff": float(np.max(rel)),
-            "max_rel_diff_by_column": dict(zip(names, rel.tolist(), strict=True)),
-        }
+        out["runs"][label] = _c_limit_case(label, dt, run_c, q, duration, n_out, repeats)
     return out
+
+
+def _c_limit_case(label: str, dt: float, run_c: Callable, q: np.ndarray, duration: float,
+                  n_out: int, repeats: int) -> dict:
+    """One step of :func:`bench_c_limit`: the hand C, ehopt now and before, and their parts."""
+    plant, scenario, gains = PlantParams(), load_scenario(SCENARIO), PID_GAINS
+    sim = Simulator("pid", dt=dt, method="rk4")
+    before = Simulator("pid", dt=dt, method="rk4", backend="casadi")  # the path until 17.2
+    x0 = sim.loop.initial_state(plant, gains, scenario)
+    n_sub = sim.n_sub
+    p = sim.loop.pack(plant, gains, scenario)
+    res = sim.run(plant, gains, scenario, duration=duration)  # warm: loaded, first call done
+    before.run(plant, gains, scenario, duration=duration)
+    Yc = run_c(q, x0, dt, n_out, n_sub)
+    cases = {
+        "c": lambda: run_c(q, x0, dt, n_out, n_sub),
+        "ehopt": lambda: sim.run(plant, gains, scenario, duration=duration),
+        "ehopt_casadi_chunk": lambda: before.run(plant, gains, scenario, duration=duration),
+        # where the time goes: the compiled code alone, called as the run calls it
+        "kernel_calls_only": lambda: _kernel_calls(sim, x0, p, n_out),
+        "casadi_chunk_calls_only": lambda: _chunk_calls(before, x0, p, n_out, False),
+        "casadi_chunk_calls_and_to_numpy": lambda: _chunk_calls(before, x0, p, n_out, True),
+    }
+    wall = {k: [] for k in cases}
+    cpu = {k: [] for k in cases}
+    for _ in range(max(1, repeats)):
+        for key, fn in cases.items():
+            start, c0 = time.perf_counter(), time.process_time()
+            got = fn()
+            wall[key].append(time.perf_counter() - start)
+            cpu[key].append(time.process_time() - c0)
+            if key == "ehopt":
+                res = got
+    Ye = np.hstack([res.states, res.outputs])[1:]
+    names = sim.loop.state_names + sim.loop.output_names
+    scale = np.max(np.abs(Ye), axis=0)
+    rel = np.max(np.abs(Yc - Ye), axis=0) / np.where(scale > 0, scale, 1.0)
+    best = {k: min(v) for k, v in wall.items()}
+    best_cpu = {k: min(v) for k, v in cpu.items()}
+    return {
+        "dt": dt, "steps": n_out * n_sub, "status": res.status, "backend": sim.backend,
+        "backend_detail": sim.backend_detail,
+        "c_wall_s": best["c"], "c_wall_s_all": wall["c"],
+        "ehopt_wall_s": best["ehopt"], "ehopt_wall_s_all": wall["ehopt"],
+        "c_cpu_s": best_cpu["c"], "ehopt_cpu_s": best_cpu["ehopt"],
+        "ehopt_over_c": _ratio(best["ehopt"], best["c"]),
+        "ehopt_over_c_cpu": _ratio(best_cpu["ehopt"], best_cpu["c"]),
+        "within_target": _ratio(best["ehopt"], best["c"]) <= C_LIMIT_TARGETS[label],
+        "best_wall_s": best, "best_cpu_s": best_cpu,
+        "casadi_chunk_over_c": _ratio(best["ehopt_casadi_chunk"], best["c"]),
+        "max_abs_dy_um": float(np.max(np.abs(Yc[:, 0] - Ye[:, 0])) * UM),
+        "max_rel_diff": float(np.max(rel)),
+        "max_rel_diff_by_column": dict(zip(names, rel.tolist(), strict=True)),
+    }
+
+
+def _kernel_calls(sim: Simulator, x0: np.ndarray, p: np.ndarray, n_out: int) -> None:
+    """The one-lane kernel's calls of a run, nothing else (``Simulator.run``'s schedule)."""
+    from ehopt.sim.kernel import aligned_empty
+
+    X, P = aligned_empty((x0.size, 1)), aligned_empty((p.size, 1))
+    X[:, 0], P[:, 0] = x0, p
+    Y = np.empty((n_out, sim._kernel.ny, 1))  # noqa: SLF001 - the engine's own kernel, timed
+    T, first = sim._kernel_times(n_out), 0  # noqa: SLF001
+    for keep in sim._chunk_sizes(n_out):  # noqa: SLF001
+        sim._kernel.run(X, P, T[first:first + keep], sim.dt, sim.n_sub,  # noqa: SLF001
+                        Y=Y[first:first + keep], restart=sim.chunk)
+        first += keep
+
+
+def _chunk_calls(sim: Simulator, x0: np.ndarray, p: np.ndarray, n_out: int,
+                 to_numpy: bool) -> None:
+    """The compiled CasADi chunk's calls of a run (and their conversion to NumPy arrays)."""
+    chunk = sim._run_chunk  # noqa: SLF001 - the CasADi path, timed
+    x = x0
+    for k in range(-(-n_out // sim.chunk)):
+        T = k * sim.chunk * sim.output_dt + sim.output_dt * np.arange(sim.chunk)
+        X, Y = chunk(x, T[None, :], sim.dt, p)
+        x = X[:, -1]
+        if to_numpy:
+            np.asarray(X), np.asarray(Y)
 
 
 # -- rbfsmeso-corrected loop ---------------------------------------------------------------------
@@ -726,6 +776,15 @@ def render_markdown(data: dict) -> str:
         lines.append(f"| {label} | {_fmt(r['c_wall_s'])} | {_fmt(r['ehopt_wall_s'])} | "
                      f"{_fmt(r['ehopt_over_c'])}x | {_fmt(r['ehopt_over_c_cpu'])}x | "
                      f"{lim['targets'][label]:g}x | {_fmt(r['max_rel_diff'])} |")
+    lines += ["", "Where the time goes (best CPU time [s] of each part, same run):", "",
+              "| dt | hand C | ehopt run | its kernel calls | before: CasADi chunk run | "
+              "its calls | calls + to NumPy |", "|---|---:|---:|---:|---:|---:|---:|"]
+    for label, r in lim["runs"].items():
+        b = r["best_cpu_s"]
+        lines.append(f"| {label} | {_fmt(b['c'])} | {_fmt(b['ehopt'])} | "
+                     f"{_fmt(b['kernel_calls_only'])} | {_fmt(b['ehopt_casadi_chunk'])} | "
+                     f"{_fmt(b['casadi_chunk_calls_only'])} | "
+                     f"{_fmt(b['casadi_chunk_calls_and_to_numpy'])} |")
     lines += [
         "",
         f"ehopt at dt 1e-4 and 1e-5 agree within "

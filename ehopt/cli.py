@@ -255,11 +255,11 @@ def _check_runs(duration, force: bool, stiff: bool = False, fixed_s: float = 0.0
     """
     from .reproduce import default_runs
     from .runplan import plan_job, plan_run, run_seconds
-    from .simulate import _positive
+    from .sim.checks import positive
 
     if duration is None:
         duration = 20.0
-    _positive("--duration", duration)
+    positive("--duration", duration)
     runs = default_runs(stiff=stiff)
     largest = max(r.dt for r in runs)
     if duration < largest:

@@ -23,7 +23,7 @@ from .params import PlantParams
 from .records import atomic_write_text
 from .results import SimulationResult
 from .scenarios import load_scenario
-from .simulate import Simulator
+from .sim.single import Simulator
 
 __all__ = ["PAPER_FIGURES", "RunSpec", "Reproduction", "reproduce", "eso_metrics"]
 

@@ -6,7 +6,7 @@ Usage::
                                          [--robust-gains FILE] [--trajectories R] [--seed K]
 
 For ``rbfsmeso-corrected`` on the rig preset, both scenarios, 20 s, through the batched Monte
-Carlo kernel (:class:`ehopt.robust.batch.BatchSimulator`, the rig's sampled loop, every run with
+Carlo kernel (:class:`ehopt.sim.batch.BatchSimulator`, the rig's sampled loop, every run with
 the preset's noise seed: common random numbers, so a difference between two runs is the
 parameter's, not the noise's):
 
@@ -48,8 +48,8 @@ from ehopt.outputs import check_output_dir
 from ehopt.plotting import plt, save_figure
 from ehopt.records import atomic_write_text
 from ehopt.rig import load_params
-from ehopt.robust.batch import BatchSimulator
 from ehopt.robust.spreads import DEFAULT_PARAMETERS
+from ehopt.sim import BatchSimulator
 
 CTRL = "rbfsmeso-corrected"
 START = Path(__file__).resolve().parent / "rig_start_gains.toml"

@@ -59,7 +59,7 @@ def _p2_noise_is_p1():
         w[:, 2] = w[:, 1]
         return w
     noise_mod.noise_sequence = fake
-    import ehopt.rig.sampled as sampled
+    import ehopt.sim.sampled as sampled
 
     sampled.noise_sequence = fake
 
@@ -78,7 +78,7 @@ def _quantiser_truncates():
 
 def _kernel_drops_pressure_noise():
     """The batched rig kernel gets no pressure noise (only the position noise)."""
-    from ehopt.robust import batch
+    from ehopt.sim import batch
 
     real = batch._noise_block
 

@@ -81,9 +81,9 @@ def test_rig_run_files_have_unique_documented_columns(tmp_path, capsys):
 
 def test_montecarlo_and_reproduction_columns_are_documented():
     from ehopt.reproduce import Reproduction
-    from ehopt.robust.batch import METRICS
     from ehopt.robust.output import _samples_csv
     from ehopt.robust.spreads import DEFAULT_PARAMETERS, RIG_PARAMETERS
+    from ehopt.sim.batch import METRICS
 
     samples = _documented("`samples.csv`")
     # the header the writer builds, without running anything

@@ -72,6 +72,18 @@ def test_vm_backend_matches_native(plant, scenarios):
     np.testing.assert_allclose(a.states, b.states, rtol=1e-12, atol=1e-12)
 
 
+def test_the_one_lane_kernel_computes_what_the_casadi_chunk_computes(plant, scenarios):
+    """A single run through the C kernel (a batch of one) and through CasADi's compiled chunk:
+    the same statements, times and signals, no fused multiply-adds (measured: equal to the bit
+    on x86-64; 1e-13 leaves room for a compiler that contracts CasADi's own code)."""
+    runs = [Simulator("pid", dt=1e-4, backend=b).run(plant, PIDGains(), scenarios["high-speed"],
+                                                     duration=2.5) for b in ("native", "casadi")]
+    assert [r.info["backend"] for r in runs] == ["native", "casadi"]
+    assert runs[0].states.shape == runs[1].states.shape == (2501, 5)
+    np.testing.assert_allclose(runs[0].states, runs[1].states, rtol=1e-13, atol=0)
+    np.testing.assert_allclose(runs[0].outputs, runs[1].outputs, rtol=1e-13, atol=1e-300)
+
+
 def test_result_files_round_trip(tmp_path, plant, scenarios):
     res = Simulator("pid", dt=1e-4).run(plant, PIDGains(), scenarios["low-speed"], duration=0.3)
     npz = res.save_npz(tmp_path / "r.npz")

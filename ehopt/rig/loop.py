@@ -1,7 +1,7 @@
 """The sampled closed loop of a rig: spool dynamics, noisy quantised sensors, a law held by a ZOH.
 
 :func:`build_sampled_loop` splits the closed loop into the pieces a sampled controller needs,
-frozen as CasADi Functions (the simulator, ``ehopt/rig/sampled.py``, nests them in mapaccums):
+frozen as CasADi Functions (the simulator, ``ehopt/sim/sampled.py``, nests them in mapaccums):
 
 * ``plant(xp, u, f, p)``: truth plant (eq. 1-6) plus spool states; the flow equations see the spool
   position (clipped to the rated input, the spool's end stops), not the command;

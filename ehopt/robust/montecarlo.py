@@ -2,7 +2,7 @@
 
 :func:`run_montecarlo` draws ``n`` true plants from a :class:`~ehopt.robust.spreads.SpreadSet`
 around the nominal plant (sample ``i`` from ``SeedSequence([seed, i])``), splits the indices into
-jobs of ``batch`` samples, runs each job with a :class:`~ehopt.robust.batch.BatchSimulator` (in
+jobs of ``batch`` samples, runs each job with a :class:`~ehopt.sim.batch.BatchSimulator` (in
 this process, in local worker processes, or on a Dask cluster, :mod:`ehopt.robust.dask_runner`)
 and reassembles the figures by sample index. The controller always keeps the nominal model.
 Because a sample's plant depends only on (seed, index) and every sample runs through the same
@@ -31,7 +31,7 @@ from ..records import Record
 from ..rig.params import RigParams
 from ..runplan import JobPlan, plan_job, run_seconds
 from ..scenarios import Scenario
-from .batch import METRICS, BatchSimulator
+from ..sim.batch import METRICS, BatchSimulator
 from .spreads import SpreadSet
 
 __all__ = ["MonteCarloSpec", "MonteCarloResult", "run_montecarlo", "run_job", "QUANTILES",
@@ -71,8 +71,8 @@ class MonteCarloSpec:
         Samples per job (and per compiled call).
     rig : RigParams, optional
         Rig effects of every run (ideal by default), batched with the kernel of the sampled loop
-        (:mod:`ehopt.robust.rigkernel`). Only a controller period that does not divide the output
-        interval falls back to one :class:`ehopt.simulate.Simulator` call per run.
+        (:mod:`ehopt.sim.rigkernel`). Only a controller period that does not divide the output
+        interval falls back to one :class:`ehopt.sim.single.Simulator` call per run.
     """
 
     controller: str
@@ -158,7 +158,7 @@ def simulator_for(spec: MonteCarloSpec):
     key = (spec.controller, repr(spec.layout), spec.dt, spec.batch, rig.structure(),
            rig.is_ideal)
     if key not in _SIMULATORS:
-        from ..simulate import Simulator
+        from ..sim.single import Simulator
 
         loop = build_closed_loop(spec.controller_instance())
         dt = loop.controller.recommended_dt if spec.dt is None else spec.dt
@@ -182,9 +182,9 @@ def simulator_for(spec: MonteCarloSpec):
 
 def _run_single(sim, spec: MonteCarloSpec, indices: list[int]):
     """Fallback for rig periods the batch cannot hold, or no batched kernel: one
-    :class:`~ehopt.simulate.Simulator` call per run."""
+    :class:`~ehopt.sim.single.Simulator` call per run."""
     from ..reproduce import eso_metrics
-    from .batch import BatchResult
+    from ..sim.batch import BatchResult
 
     start = time.perf_counter()
     metrics = {k: np.full(len(indices), np.nan) for k in METRICS}

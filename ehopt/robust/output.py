@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .batch import METRICS
+from ..sim.batch import METRICS
 from .montecarlo import MonteCarloResult
 from .plantfile import rerun_command, write_plant_file
 

@@ -19,7 +19,7 @@ from ..params import PlantParams
 from ..records import Record
 from ..rig.params import RigParams
 from ..scenarios import Scenario, load_scenario
-from ..simulate import Simulator
+from ..sim.single import Simulator
 
 __all__ = [
     "OBJECTIVES",

@@ -25,7 +25,6 @@ import numpy as np
 
 from ..jit import compile_functions
 from ..observer import load_rate_bound
-from ..simulate import Simulator
 from .certify import ESO_POSITION_NOISE_L1
 from .formulation import designed_rates
 
@@ -78,25 +77,28 @@ def _s1_radius(mu, eta1, K1, rhs, iters: int = 40):
 def _rollout(problem, ev, dt: float, out_dt: float, n_samples: int):
     """``roll(x0, t0, noise_columns, p) -> X, Y`` over ``n_samples`` outputs, and the noise.
 
-    The simulator's own chunk construction: the continuous loop's for the ideal plant, the
-    sampled loop's (ZOH, spool, noise as an input) for a rig; noise columns are the run's seeded
-    sequence, sliced at the window.
+    The engine's own chunk construction (:mod:`ehopt.sim.chunks`, the differentiable form of a
+    run): the continuous loop's for the ideal plant, the sampled loop's (ZOH, spool, noise as an
+    input) for a rig; noise columns are the run's seeded sequence, sliced at the window.
     """
+    from ..integrators import get_method
+
     if problem.rig.is_ideal:
-        sim = Simulator(ev.loop, dt=dt, output_dt=out_dt, chunk=n_samples, backend="vm")
-        chunk = sim._chunk_function()  # noqa: SLF001 - the simulator's own step construction
+        from ..sim.chunks import ideal_chunk_function
+
+        chunk = ideal_chunk_function(ev.loop, get_method("rk4"), max(1, round(out_dt / dt)),
+                                     n_samples)
 
         def roll(x0, t0, k0, p):
             T = t0 + ca.DM(out_dt * np.arange(n_samples)).T
             return chunk(x0, T, dt, p)
         return roll, None
-    from ..integrators import get_method
     from ..rig.noise import noise_sequence
-    from ..rig.sampled import SampledChunks
+    from ..sim.sampled import SampledChunks
 
     sc = SampledChunks(ev.loop.controller, problem.rig, get_method("rk4"), dt,
                        max(1, round(out_dt / dt)), n_samples, "vm")
-    chunk = sc._chunk_function()  # noqa: SLF001
+    chunk = sc.chunk_function()
     m = sc.samples_per_chunk
     dur = problem.duration or max(s.duration for s in problem.scenarios)
     noise = noise_sequence(problem.rig, int(math.ceil(dur / sc.period)) + m + 2, sc.period).T

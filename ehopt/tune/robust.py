@@ -7,7 +7,7 @@ violators, retune, until the analysis finds none within its budget. See docs/tun
   certified bound once) must hold on every plant of it. The objective is the worst case over
   the set (the LMI route's bounds are maxima over the frozen models of every plant).
 * **Analysis** (:func:`analyse`) of the current gains: a batched Monte Carlo of ``samples``
-  plants (new ones each round) through :class:`ehopt.robust.batch.BatchSimulator` (both
+  plants (new ones each round) through :class:`ehopt.sim.batch.BatchSimulator` (both
   scenarios), a linear fit of each plant's normalised violation against its standard draws
   (the sensitivity), the box corners that fit points to, and a local pattern search from the
   worst few plants along the most sensitive directions. Every plant whose normalised violation
@@ -25,9 +25,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..robust.batch import BatchSimulator
 from ..robust.montecarlo import MonteCarloSpec, run_montecarlo, simulator_for
 from ..robust.spreads import SpreadSet
+from ..sim.batch import BatchSimulator
 
 __all__ = ["Plant", "Uncertainty", "Analysis", "analyse", "analysis_seed", "validation_seed",
            "score_rows", "FAILED_SCORE"]

@@ -1,14 +1,15 @@
 """Batched simulation: many true plants of one closed loop advanced by one compiled call.
 
 :class:`BatchSimulator` compiles the closed loop's step into a vectorised C kernel
-(:mod:`ehopt.robust.kernel`) that advances ``batch`` parameter sets at once, one second of output
+(:mod:`ehopt.sim.kernel`) that advances ``batch`` parameter sets at once, one second of output
 samples per call. Python loops over those calls only, where it checks every sample for a
-non-finite state or a chamber pressure out of range (the checks of
-:class:`ehopt.simulate.Simulator`) and accumulates the figures of each run. A run that fails stops
+non-finite state or a chamber pressure out of range (the checks of :mod:`ehopt.sim.checks`, as
+:class:`ehopt.sim.single.Simulator`) and accumulates the figures of each run. A run that fails stops
 counting at its last good sample, like a single run, and is reported with its time and reason.
 
-The figures equal those of :meth:`Simulator.run` on the same plant (same equations, method and
-steps) up to rounding: the vector math functions are within a few ulp of libm's.
+The figures equal those of :meth:`Simulator.run` on the same plant (same equations, method,
+steps and time signals; a single run is this kernel with one lane) up to rounding: the vector
+math functions are within a few ulp of libm's, and the vector build fuses multiply-adds.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from ..params import PlantParams
 from ..records import Record
 from ..rig.params import RigParams
 from ..scenarios import Scenario
+from .checks import positive, pressure_bounds, pressure_message
 from .kernel import LANE_MULTIPLE, aligned_empty, build_kernel
 
 __all__ = ["BatchSimulator", "BatchResult", "METRICS"]
@@ -95,7 +97,7 @@ class BatchSimulator:
         Plants advanced together (rounded up to a multiple of 8).
     rig : RigParams, optional
         Rig effects (docs/rig.md). A non-ideal rig compiles the batched kernel of the sampled
-        loop (:mod:`ehopt.robust.rigkernel`); its structure (valve order, sample rate, velocity)
+        loop (:mod:`ehopt.sim.rigkernel`); its structure (valve order, sample rate, velocity)
         is fixed, the other fields may differ per run (``run(..., rigs=...)``).
     """
 
@@ -105,11 +107,8 @@ class BatchSimulator:
         start = time.perf_counter()
         self.rig = RigParams() if rig is None else rig
         self.loop = build_closed_loop(loop) if isinstance(loop, str) else loop
-        dt = self.loop.controller.recommended_dt if dt is None else dt
-        for name, value in (("dt", dt), ("output_dt", output_dt)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0 \
-                    or not math.isfinite(value):
-                raise InputError(name, value, "a finite number > 0 s")
+        dt = positive("dt", self.loop.controller.recommended_dt if dt is None else dt)
+        output_dt = positive("output_dt", output_dt)
         fixed = get_method(method)
         if fixed is None:
             raise InputError("method", method, "a fixed-step method (the batch does not run "
@@ -167,15 +166,13 @@ class BatchSimulator:
         duration : float, optional
             Simulated time [s]; the scenario's by default.
         pressure_tolerance : float, optional
-            As in :meth:`ehopt.simulate.Simulator.run` (1 % of p_s - p_r of each plant).
+            As in :meth:`ehopt.sim.single.Simulator.run` (1 % of p_s - p_r of each plant).
         on_chunk : callable, optional
             Called with the number of runs times seconds simulated so far (progress).
         rigs : list of RigParams, optional
             The rig of each run (same structure as the simulator's); the simulator's by default.
         """
-        duration = scenario.duration if duration is None else float(duration)
-        if not duration > 0 or not math.isfinite(duration):
-            raise InputError("duration", duration, "a finite number > 0 s")
+        duration = scenario.duration if duration is None else positive("duration", duration)
         start = time.perf_counter()
         n = len(plants)
         metrics = {k: np.full(n, np.nan) for k in METRICS}
@@ -229,10 +226,9 @@ class BatchSimulator:
                 P[:, j] = loop.pack(plant, gains, scenario, rigs[j], nominal)
             X[:, j] = loop.initial_state(plant, gains, scenario, nominal)
         x_start = np.array(X)
-        lo_p = np.array([pl.return_pressure for pl in padded])
-        hi_p = np.array([pl.supply_pressure for pl in padded])
-        margin = 0.01 * (hi_p - lo_p) if tol is None else np.full(B, float(tol))
-        lo_p, hi_p = lo_p - margin, hi_p + margin
+        lo_p, hi_p = pressure_bounds(np.array([pl.return_pressure for pl in padded]),
+                                     np.array([pl.supply_pressure for pl in padded]),
+                                     None if tol is None else float(tol))
 
         Y0 = np.asarray(loop.outputs.map(B)(np.asarray(X), 0.0, np.asarray(P)))
         names = loop.output_names
@@ -253,7 +249,7 @@ class BatchSimulator:
             T = k * self.chunk * self.output_dt + self.output_dt * np.arange(keep)
             if noise is None:
                 Y = self.kernel.run(X, P, T, self.dt, self.n_sub)  # (keep, ny, B)
-            else:  # the rig's sample and output times, as ehopt.rig.sampled computes them
+            else:  # the rig's sample and output times, as ehopt.sim.sampled computes them
                 t0, q = k * self.chunk * self.output_dt, self.per_output
                 TQ = t0 + (self.dt * self.n_c) * np.arange(keep * q)
                 TO = t0 + (self.dt * self.n_sub) * np.arange(1, keep + 1)
@@ -284,14 +280,10 @@ class BatchSimulator:
                 i = first_bad[j]
                 if not finite[i, j]:
                     why = "a state is not finite"
-                elif low[i, j]:
-                    why = (f"pressure {'p1' if p1[i, j] < lo_p[j] else 'p2'} fell below the "
-                           f"return pressure (range [{lo_p[j]:.4g}, {hi_p[j]:.4g}] Pa with "
-                           f"tolerance)")
                 else:
-                    why = (f"pressure {'p1' if p1[i, j] > hi_p[j] else 'p2'} rose above the "
-                           f"supply pressure (range [{lo_p[j]:.4g}, {hi_p[j]:.4g}] Pa with "
-                           f"tolerance)")
+                    bad_p1 = not lo_p[j] <= p1[i, j] <= hi_p[j]
+                    why = pressure_message("p1" if bad_p1 else "p2",
+                                           p1[i, j] if bad_p1 else p2[i, j], lo_p[j], hi_p[j])
                 msg[j] = f"{why} at t = {t_end[i]:.6g} s"
                 alive[j] = False
                 X[:, j] = x_start[:, j]  # a benign state: the lane runs on, its figures are ignored

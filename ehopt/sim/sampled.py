@@ -5,7 +5,8 @@ this sample's noise, quantised), evaluate the law, saturate and hold u, advance 
 states by one forward-Euler step over Ts (below), then
 integrate plant and spool over ``n_c`` fine steps with u held (inner ``mapaccum``). Samples are
 unrolled with a second ``mapaccum`` up to the output grid and a third over the chunk, so the
-whole chunk is compiled code; Python only loops over chunks, as in :mod:`ehopt.simulate`.
+whole chunk is compiled code; Python only loops over chunks, as in :mod:`ehopt.sim.single`.
+:meth:`SampledChunks.chunk_function` is also the differentiable rollout of ``ehopt tune`` on a rig.
 
 **Discretisation of the controller.** Its continuous design (ESO, adaptive RBF weights, PID
 integrator) is advanced by forward Euler over one sample, ``xc[k+1] = xc[k] + Ts f(xm[k], xc[k],
@@ -29,9 +30,9 @@ import numpy as np
 from ..errors import InputError
 from ..integrators import FixedStep
 from ..jit import compile_functions
-from .loop import SampledLoop, build_sampled_loop
-from .noise import noise_sequence
-from .params import RigParams
+from ..rig.loop import SampledLoop, build_sampled_loop
+from ..rig.noise import noise_sequence
+from ..rig.params import RigParams
 
 __all__ = ["SampledChunks"]
 
@@ -89,7 +90,7 @@ class SampledChunks:
         r = self.outputs_per_sample
         self.chunk = math.ceil(chunk / r) * r
         self.samples_per_chunk = self.chunk * self.per_output // r
-        compiled = compile_functions([self._chunk_function()], name="rig", backend=backend)
+        compiled = compile_functions([self.chunk_function()], name="rig", backend=backend)
         self.run_chunk = compiled.functions["chunk"]
         self.backend, self.compile_s = compiled.backend, compiled.compile_s
         self.backend_detail = compiled.describe()
@@ -124,7 +125,11 @@ class SampledChunks:
         X = ca.vertcat(XP, rest)
         return ca.Function("sample", [x, nz, t, h, p], [X[:, -1], X])
 
-    def _chunk_function(self) -> ca.Function:
+    def chunk_function(self) -> ca.Function:
+        """``chunk(x0, t0, N, h, p) -> X, Y``: one chunk of output samples from ``t0`` [s], with
+        the noise ``N`` (3 x ``samples_per_chunk``: one column per controller sample), the fine
+        step ``h`` [s] and the parameter vector ``p`` (:meth:`SampledLoop.pack`); a CasADi (MX)
+        Function, differentiable in ``x0`` and ``p``."""
         L, q = self.loop, self.per_output
         nx, npar = L.n_states, L.functions["plant"].size1_in(3)
         m = self.samples_per_chunk

@@ -1,10 +1,12 @@
-"""Compile and load the batched step kernel (see :mod:`ehopt.robust.cemit`).
+"""Compile and load the batched step kernel (see :mod:`ehopt.robust.cemit`), the C engine.
 
 The kernel advances ``N`` closed loops (one parameter vector each, structure of arrays) through
 ``n_samples`` output samples of ``n_sub`` fixed steps, and records selected outputs after each
 sample. It is built from the closed loop's split right-hand side and time signals, the same
-Functions :class:`ehopt.simulate.Simulator` compiles, so a batched run and a single run integrate
-the same equations with the same steps.
+Functions the CasADi chunk of :mod:`ehopt.sim.chunks` is built from, so a batched run and a
+single run integrate the same equations with the same steps. A single run
+(:class:`ehopt.sim.single.Simulator`) is a batch of one: the same source with one lane, built as a
+plain scalar loop (``lanes=False``).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 
 from ..errors import CompileError
 from ..jit import build_library
-from .cemit import MATH_SIMD, lane_body
+from ..robust.cemit import MATH_SIMD, lane_body
 
 __all__ = ["Kernel", "build_kernel", "aligned_empty", "step_functions", "KERNEL_FLAGS",
            "LANE_MULTIPLE"]
@@ -67,10 +69,11 @@ def _stage_times(method) -> list[float]:
 def step_functions(loop, method, outputs: tuple[str, ...], finite_row: bool = False):
     """SX Functions of one step and of the recorded outputs, with the time signals as inputs.
 
-    Returns ``(step, out, signals, signals_all, stages)``: ``step(x, s_c..., h, p) -> x_next``
-    with one signal vector per stage offset in ``stages``; ``out(x, s, p) -> y`` (the rows named
-    in ``outputs``); ``signals(t, p)`` and ``signals_all(t, p)``, the scenario's signals used by
-    the dynamics and by the outputs.
+    Returns ``(step, out, signals, signals_all, stages, pre)``: ``step(x, s_c..., h, p, q) ->
+    x_next`` with one signal vector per stage offset in ``stages`` and ``q = pre(h, p)`` (the
+    step's subexpressions of the parameters and the step only); ``out(x, s, p) -> y`` (the rows
+    named in ``outputs``); ``signals(t, p)`` and ``signals_all(t, p)``, the scenario's signals
+    used by the dynamics and by the outputs.
     """
     F, S = loop.symbols["rhs_split"], loop.symbols["signals"]
     Yf, Sall = loop.symbols["outputs_split"], loop.symbols["signals_all"]
@@ -79,7 +82,15 @@ def step_functions(loop, method, outputs: tuple[str, ...], finite_row: bool = Fa
     x, h, p = ca.SX.sym("x", nx), ca.SX.sym("h"), ca.SX.sym("p", npar)
     s = {c: ca.SX.sym(f"s{k}", ns) for k, c in enumerate(stages)}
     x_next = method.step(lambda xs, c: F(xs, s[c], p), x, h)
-    step = ca.Function("step", [x, *s.values(), h, p], [x_next])
+    # what depends on the parameters and the step only (sqrt(rho), 1/m, ...) is computed once
+    # per call and lane, not in every step: the same operations on the same numbers
+    if hasattr(ca, "extract_parametric"):
+        x_next, q_sym, q_expr = ca.extract_parametric(x_next, ca.vertcat(p, h))
+        q_sym, q_expr = ca.vertcat(*q_sym), ca.vertcat(*q_expr)
+    if not hasattr(ca, "extract_parametric") or q_sym.numel() == 0:
+        q_sym, q_expr = ca.SX.sym("q", 1), ca.SX(1, 1)
+    step = ca.Function("step", [x, *s.values(), h, p, q_sym], [x_next])
+    pre = ca.Function("pre", [h, p], [q_expr])
     unknown = [n for n in outputs if n not in loop.output_names and n not in loop.state_names]
     if unknown:
         raise ValueError(f"no such output: {', '.join(unknown)}")
@@ -99,7 +110,7 @@ def step_functions(loop, method, outputs: tuple[str, ...], finite_row: bool = Fa
     tt, pp = ca.SX.sym("t"), ca.SX.sym("p", npar)
     sig = ca.Function("sig", [tt, pp], [S(tt, pp)])
     sig_all = ca.Function("sig_all", [tt, pp], [Sall(tt, pp)[used]])
-    return step, out, sig, sig_all, stages
+    return step, out, sig, sig_all, stages, pre
 
 
 def simd_declarations() -> str:
@@ -112,15 +123,18 @@ def simd_declarations() -> str:
     return decl + "\n#pragma omp declare simd notinbranch\nextern double pow(double, double);"
 
 
-def _source(step, out, sig, sig_all, stages, lanes: bool = True) -> str:
+def _source(step, out, sig, sig_all, stages, pre, lanes: bool = True) -> str:
     decl = simd_declarations()
     # one lane (a single run): a plain scalar loop, no promise of aligned vectors
-    simd_x = "#pragma omp simd aligned(X, P, XN: 64)" if lanes else ""
+    simd_x = "#pragma omp simd aligned(X, P, XN, Q: 64)" if lanes else ""
     simd_y = "#pragma omp simd aligned(X, P, Y: 64)" if lanes else ""
+    simd_q = "#pragma omp simd aligned(P, Q: 64)" if lanes else ""
     k = len(stages)
     s_names = [f"S{j}" for j in range(k)]
-    step_body = lane_body(step, ["X", *s_names, "HS", "P"], ["XN"],
-                          [True, *([False] * k), False, True])
+    step_body = lane_body(step, ["X", *s_names, "HS", "P", "Q"], ["XN"],
+                          [True, *([False] * k), False, True, True])
+    pre_body = lane_body(pre, ["HS", "P"], ["Q"], [False, True])
+    nq = pre.size1_out(0)
     out_body = lane_body(out, ["X", "SO", "P"], ["Y"], [True, False, True])
     sig_body = lane_body(sig, ["TS", "P0"], ["S"], [False, False], out_lanes=False)
     sig_all_body = lane_body(sig_all, ["TS", "P0"], ["S"], [False, False], out_lanes=False)
@@ -135,8 +149,9 @@ def _source(step, out, sig, sig_all, stages, lanes: bool = True) -> str:
     end = (f"memcpy(SN, SG + {stages.index(1.0) * ns}, sizeof SN);" if 1.0 in stages
            else "signals(t + h, P0, SN);")
     stage_ptrs = ", ".join(f"SG + {j * ns}" for j in range(k))
-    return f"""/* generated by ehopt.robust.kernel: batched closed-loop steps */
+    return f"""/* generated by ehopt.sim.kernel: batched closed-loop steps */
 #include <math.h>
+#include <stdlib.h>
 #include <string.h>
 typedef double casadi_real;
 {decl}
@@ -156,8 +171,18 @@ static void signals_all(const double t, const double* restrict P0, double* restr
 {sig_all_body}
 }}
 
+static void pre_all(const long N, const double h, const double* restrict P,
+                    double* restrict Q) {{
+  const double HS[1] = {{h}};
+  {simd_q}
+  for (long i = 0; i < N; ++i) {{
+{pre_body}
+  }}
+}}
+
 static void step_all(const long N, {s_args}, const double h,
-                     const double* restrict X, const double* restrict P, double* restrict XN) {{
+                     const double* restrict X, const double* restrict P,
+                     const double* restrict Q, double* restrict XN) {{
   const double HS[1] = {{h}};
   {simd_x}
   for (long i = 0; i < N; ++i) {{
@@ -186,6 +211,9 @@ int ehopt_batch(long N, long nx, long ny, long n_samples, long n_sub, long resta
   double SG[{max(1, k * ns)}];
   double SN[{max(1, ns)}];
   double SO[{max(1, ns_all)}];
+  double* Q = aligned_alloc(64, (sizeof(double) * {nq} * N + 63) / 64 * 64);
+  if (!Q) return 1;
+  pre_all(N, h, P, Q);
   for (long k = 0; k < n_samples; ++k) {{
     for (long j = 0; j < n_sub; ++j) {{
       const double t = T[k] + h * (double) j;
@@ -193,13 +221,14 @@ int ehopt_batch(long N, long nx, long ny, long n_samples, long n_sub, long resta
       else memcpy(SG, SN, sizeof SN);
 {stage_calls}
       {end}
-      step_all(N, {stage_ptrs}, h, a, P, b);
+      step_all(N, {stage_ptrs}, h, a, P, Q, b);
       double* tmp = a; a = b; b = tmp;
     }}
     signals_all(T[k] + h * (double) n_sub, P0, SO);
     out_all(N, SO, a, P, Y + k * ny * N);
   }}
   if (a != X) memcpy(X, a, sizeof(double) * nx * N);
+  free(Q);
   return 0;
 }}
 """
@@ -251,10 +280,12 @@ class Kernel:
             raise ValueError("Y must be a C-contiguous (samples, ny, N) array")
         P0 = np.ascontiguousarray(P[:, 0])
         restart = len(T) if restart is None else int(restart)
-        self._fn(N, self.nx, self.ny, len(T), int(n_sub), max(1, restart), T.ctypes.data_as(_PTR),
-                 float(h),
-                 X.ctypes.data_as(_PTR), W.ctypes.data_as(_PTR), P.ctypes.data_as(_PTR),
-                 P0.ctypes.data_as(_PTR), Y.ctypes.data_as(_PTR))
+        rc = self._fn(N, self.nx, self.ny, len(T), int(n_sub), max(1, restart),
+                      T.ctypes.data_as(_PTR), float(h), X.ctypes.data_as(_PTR),
+                      W.ctypes.data_as(_PTR), P.ctypes.data_as(_PTR),
+                      P0.ctypes.data_as(_PTR), Y.ctypes.data_as(_PTR))
+        if rc:
+            raise MemoryError("batched kernel: no memory for its parameter block")
         return Y
 
     def run_rig(self, X, P, TQ, TO, h: float, per_output: int, NZ) -> np.ndarray:
@@ -318,7 +349,7 @@ def compile_source(source: str, name: str, symbol: str = "ehopt_batch",
     ------
     CompileError
         Without a working C compiler, libmvec, or a CPU the flags fit (the caller falls back to
-        one :class:`ehopt.simulate.Simulator` run per sample, see
+        one :class:`ehopt.sim.single.Simulator` run per sample, see
         :func:`ehopt.robust.montecarlo.simulator_for`).
     """
     try:
@@ -354,14 +385,15 @@ def build_kernel(loop, method, outputs: tuple[str, ...], *, finite_row: bool = F
     CompileError
         See :func:`compile_source`.
     """
-    step, out, sig, sig_all, stages = step_functions(loop, method, outputs, finite_row)
-    library, compile_s, fn = compile_source(_source(step, out, sig, sig_all, stages, lanes), name,
+    step, out, sig, sig_all, stages, pre = step_functions(loop, method, outputs, finite_row)
+    library, compile_s, fn = compile_source(_source(step, out, sig, sig_all, stages, pre, lanes),
+                                            name,
                                             flags=KERNEL_FLAGS if lanes else SINGLE_FLAGS,
                                             libs=("-lmvec", "-lm") if lanes else ("-lm",))
     return Kernel(
         nx=step.size1_in(0),
         ny=out.size1_out(0),
-        npar=step.size1_in(step.n_in() - 1),
+        npar=step.size1_in(step.n_in() - 2),
         library=library,
         compile_s=compile_s,
         _fn=fn,
