@@ -507,6 +507,40 @@ def _chunk_calls(sim: Simulator, x0: np.ndarray, p: np.ndarray, n_out: int,
             np.asarray(X), np.asarray(Y)
 
 
+def bench_rig_single(duration: float, repeats: int) -> dict:
+    """Why the rig's single runs stay on the CasADi sampled chunk: one run through it against one
+    run through the rig's batched kernel (8 lanes, its narrowest), rig preset, CPU time."""
+    from ehopt.rig import load_params
+    from ehopt.sim import BatchSimulator
+
+    rig = load_params("rig").rig
+    plant, scenario = PlantParams(), load_scenario(SCENARIO)
+    out = {"duration_s": duration, "rig": "preset 'rig'"}
+    for name in ("pid", "rbfsmeso-corrected"):
+        _log(f"rig single run: {name}")
+        ctrl = get_controller(name)
+        gains, dt = ctrl.default_gains(), ctrl.recommended_dt
+        single = Simulator(name, dt=dt, rig=rig)
+        batch = BatchSimulator(name, dt=dt, batch=1, rig=rig)
+        cases = {"sampled_chunk": lambda s=single, g=gains: s.run(plant, g, scenario,
+                                                                    duration=duration),
+                 "rig_kernel_one_run": lambda b=batch, g=gains: b.run([plant], g, scenario,
+                                                                      duration=duration)}
+        for fn in cases.values():
+            fn()
+        cpu = {k: [] for k in cases}
+        for _ in range(max(1, repeats)):
+            for key, fn in cases.items():
+                c0 = time.process_time()
+                fn()
+                cpu[key].append(time.process_time() - c0)
+        best = {k: min(v) for k, v in cpu.items()}
+        out[name] = {"dt": dt, "cpu_s": best,
+                     "kernel_over_chunk": _ratio(best["rig_kernel_one_run"],
+                                                 best["sampled_chunk"])}
+    return out
+
+
 # -- rbfsmeso-corrected loop ---------------------------------------------------------------------
 def rbf_atol(state_names: tuple[str, ...]) -> np.ndarray:
     """Absolute tolerances of the 61 rbfsmeso-corrected states, by name.
@@ -776,6 +810,12 @@ def render_markdown(data: dict) -> str:
         lines.append(f"| {label} | {_fmt(r['c_wall_s'])} | {_fmt(r['ehopt_wall_s'])} | "
                      f"{_fmt(r['ehopt_over_c'])}x | {_fmt(r['ehopt_over_c_cpu'])}x | "
                      f"{lim['targets'][label]:g}x | {_fmt(r['max_rel_diff'])} |")
+    if data.get("rig_single"):
+        rs = data["rig_single"]
+        lines += ["", "Rig single runs (rig preset, 5 s, CPU): one run through the rig kernel "
+                  "(8 lanes) over the CasADi sampled chunk: " + ", ".join(
+                      f"{k} {_fmt(rs[k]['kernel_over_chunk'])}x"
+                      for k in ("pid", "rbfsmeso-corrected")) + "."]
     lines += ["", "Where the time goes (best CPU time [s] of each part, same run):", "",
               "| dt | hand C | ehopt run | its kernel calls | before: CasADi chunk run | "
               "its calls | calls + to NumPy |", "|---|---:|---:|---:|---:|---:|---:|"]
@@ -854,6 +894,8 @@ def main(argv: list[str] | None = None) -> int:
         data["rbfsmeso_corrected"] = bench_rbf(durations["rbf"], repeats)
         data["memory"] = bench_memory(durations["pid"])
         data["c_limit"] = bench_c_limit(durations["pid"], repeats["c_limit"], Path(cache))
+        # full mode only: compiling the 61-state rig loop twice would double the short run
+        data["rig_single"] = None if args.short else bench_rig_single(5.0, 3)
     finally:
         shutil.rmtree(cache, ignore_errors=True)
     pid = data["pid"]
