@@ -21,7 +21,7 @@ import pytest
 
 from ehopt.jit import build_library
 from ehopt.robust import cemit
-from ehopt.robust.kernel import KERNEL_FLAGS, simd_declarations
+from ehopt.sim.kernel import KERNEL_FLAGS, simd_declarations
 
 VALUES = [0.0, -0.0, 1.0, -1.0, 0.5, -2.5, 3.7, 0.3, 2.0, -7.25, 1e-300, 1e300, np.inf, -np.inf,
           np.nan]
