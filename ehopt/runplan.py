@@ -29,6 +29,7 @@ import sys
 from dataclasses import dataclass
 
 from .errors import InputError
+from .sim.checks import positive
 
 __all__ = [
     "DT_FLOOR_S",
@@ -262,17 +263,6 @@ class RunPlan:
         )
 
 
-def _finite_positive(field: str, value, unit: str = "s") -> float:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float))
-        or not math.isfinite(value)
-        or value <= 0
-    ):
-        raise InputError(field, value, f"a finite number > 0 {unit}")
-    return float(value)
-
-
 def plan_run(
     *,
     dt: float,
@@ -310,8 +300,8 @@ def plan_run(
     InputError
         One line naming the option, the value and the rule.
     """
-    dt = _finite_positive(dt_field, dt)
-    duration = _finite_positive(duration_field, duration)
+    dt = positive(dt_field, dt)
+    duration = positive(duration_field, duration)
     if dt < DT_FLOOR_S:
         raise InputError(
             dt_field, dt, f"a step >= {DT_FLOOR_S:g} s (smaller steps only add round-off)"

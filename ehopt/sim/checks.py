@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from ..errors import InputError
 
 __all__ = ["positive", "pressure_bounds", "pressure_message", "first_violation"]
@@ -47,9 +45,11 @@ def pressure_message(name: str, value: float, lo: float, hi: float) -> str:
             "tolerance)")
 
 
-def first_violation(X: np.ndarray, names: tuple[str, ...], p_lo: float, p_hi: float):
+def first_violation(X, names: tuple[str, ...], p_lo: float, p_hi: float):
     """Index of the first row of ``X`` (samples x states) with a non-finite state or a pressure
     out of ``[p_lo, p_hi]``, and why; ``(None, "")`` if there is none."""
+    import numpy as np  # here: runplan's checks of the command line import this module
+
     i1, i2 = names.index("p1"), names.index("p2")
     pres = X[:, [i1, i2]]
     # the common case in four reductions: a finite sum has no inf or NaN in it

@@ -22,7 +22,8 @@ from ..errors import CompileError
 from ..jit import build_library
 from ..robust.cemit import MATH_SIMD, lane_body
 
-__all__ = ["Kernel", "build_kernel", "aligned_empty", "step_functions", "KERNEL_FLAGS",
+__all__ = ["Kernel", "build_kernel", "aligned_empty", "step_functions", "time_function",
+           "KERNEL_FLAGS",
            "LANE_MULTIPLE"]
 
 KERNEL_FLAGS = ("-O3", "-march=native", "-fopenmp-simd", "-fno-math-errno",
@@ -113,6 +114,14 @@ def step_functions(loop, method, outputs: tuple[str, ...], finite_row: bool = Fa
     return step, out, sig, sig_all, stages, pre
 
 
+def time_function(name: str, body: str) -> str:
+    """C of a function of time shared by all lanes: ``name(t, P0, S)``, ``body`` from
+    :func:`lane_body` with inputs ``TS`` (the time) and ``P0`` and output ``S``."""
+    return (f"static void {name}(const double t, const double* restrict P0, "
+            f"double* restrict S) {{\n  const long N = 1, i = 0;\n  const double TS[1] = {{t}};\n"
+            f"  (void) N; (void) i;\n{body}\n}}\n")
+
+
 def simd_declarations() -> str:
     """Declare the libm functions with vector variants, so loops calling them vectorise."""
     decl = "\n".join(
@@ -157,19 +166,8 @@ typedef double casadi_real;
 {decl}
 
 /* the scenario's time signals: shared by all samples, evaluated once per stage time */
-static void signals(const double t, const double* restrict P0, double* restrict S) {{
-  const long N = 1, i = 0;
-  const double TS[1] = {{t}};
-  (void) N; (void) i;
-{sig_body}
-}}
-
-static void signals_all(const double t, const double* restrict P0, double* restrict S) {{
-  const long N = 1, i = 0;
-  const double TS[1] = {{t}};
-  (void) N; (void) i;
-{sig_all_body}
-}}
+{time_function("signals", sig_body)}
+{time_function("signals_all", sig_all_body)}
 
 static void pre_all(const long N, const double h, const double* restrict P,
                     double* restrict Q) {{

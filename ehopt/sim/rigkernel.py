@@ -17,7 +17,7 @@ import casadi as ca
 
 from ..params import PlantParams
 from ..robust.cemit import lane_body
-from .kernel import Kernel, _stage_times, compile_source, simd_declarations
+from .kernel import Kernel, _stage_times, compile_source, simd_declarations, time_function
 
 __all__ = ["build_rig_kernel"]
 
@@ -72,19 +72,8 @@ def _source(sample, out, sig, force, stages, n_c: int) -> str:
 typedef double casadi_real;
 {simd_declarations()}
 
-static void signals(const double t, const double* restrict P0, double* restrict S) {{
-  const long N = 1, i = 0;
-  const double TS[1] = {{t}};
-  (void) N; (void) i;
-{sig_body}
-}}
-
-static void force(const double t, const double* restrict P0, double* restrict S) {{
-  const long N = 1, i = 0;
-  const double TS[1] = {{t}};
-  (void) N; (void) i;
-{force_body}
-}}
+{time_function("signals", sig_body)}
+{time_function("force", force_body)}
 
 static void sample_all(const long N, const double* restrict NZ, const double* restrict S0,
                        const double* restrict FS, const double h, const double* restrict X,
