@@ -29,7 +29,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 TESTS = ["tests/test_cemit.py",
          "tests/test_montecarlo.py::test_batched_figures_equal_single_runs",
-         "tests/test_montecarlo.py::test_batched_rig_runs_equal_single_runs"]
+         "tests/test_montecarlo.py::test_batched_rig_runs_equal_single_runs",
+         "tests/test_simulate.py::test_the_one_lane_kernel_computes_what_the_casadi_chunk_computes"]
 
 
 def run(folder: str | None) -> dict:
