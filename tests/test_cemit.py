@@ -1,4 +1,4 @@
-"""The batched C emitter (ehopt.robust.cemit) against CasADi's own evaluation.
+"""The batched C emitter (ehopt.sim.cemit) against CasADi's own evaluation.
 
 Every operation of the emitter's table is compiled into one tiny vectorised kernel (the batched
 kernel's flags and libmvec) and evaluated lane by lane on ordinary values, signed zeros,
@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from ehopt.jit import build_library
-from ehopt.robust import cemit
+from ehopt.sim import cemit
 from ehopt.sim.kernel import KERNEL_FLAGS, simd_declarations
 
 VALUES = [0.0, -0.0, 1.0, -1.0, 0.5, -2.5, 3.7, 0.3, 2.0, -7.25, 1e-300, 1e300, np.inf, -np.inf,

@@ -1,8 +1,8 @@
 """Robustness at scale: uncertain true plants, batched simulation and Monte Carlo studies.
 
 * :mod:`~ehopt.robust.spreads`: relative spreads of the true plant's parameters (data);
-* :mod:`~ehopt.robust.cemit`: the C of one step emitted for a loop over lanes (the batched
-  kernel itself, :class:`BatchSimulator`, lives in :mod:`ehopt.sim`; named here too);
+* :class:`BatchSimulator` (the batched kernel and its C emitter live in :mod:`ehopt.sim`; the
+  name is re-exported here);
 * :mod:`~ehopt.robust.montecarlo`: sampling, workers (processes or Dask), quantiles and outputs.
 
 Names are imported on first use (:mod:`ehopt.lazy`).

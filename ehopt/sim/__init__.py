@@ -2,7 +2,7 @@
 
 * :mod:`~ehopt.sim.kernel`, :mod:`~ehopt.sim.rigkernel`: the C engine, many runs per call
   vectorised across lanes (the step emitted from the loop's SX Functions by
-  :mod:`ehopt.robust.cemit`); a single run is its one-lane build;
+  :mod:`ehopt.sim.cemit`); a single run is its one-lane build;
 * :mod:`~ehopt.sim.single`: :class:`Simulator` and :func:`simulate`, one run with every state and
   output (``ehopt.simulate`` is its public front);
 * :mod:`~ehopt.sim.batch`: :class:`BatchSimulator`, many true plants per call, figures per run;

@@ -1,4 +1,4 @@
-"""Compile and load the batched step kernel (see :mod:`ehopt.robust.cemit`), the C engine.
+"""Compile and load the batched step kernel (see :mod:`ehopt.sim.cemit`), the C engine.
 
 The kernel advances ``N`` closed loops (one parameter vector each, structure of arrays) through
 ``n_samples`` output samples of ``n_sub`` fixed steps, and records selected outputs after each
@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import CompileError
 from ..jit import build_library
-from ..robust.cemit import MATH_SIMD, lane_body
+from .cemit import MATH_SIMD, lane_body
 
 __all__ = ["Kernel", "build_kernel", "aligned_empty", "step_functions", "time_function",
            "KERNEL_FLAGS",

@@ -16,7 +16,7 @@ from __future__ import annotations
 import casadi as ca
 
 from ..params import PlantParams
-from ..robust.cemit import lane_body
+from .cemit import lane_body
 from .kernel import Kernel, _stage_times, compile_source, simd_declarations, time_function
 
 __all__ = ["build_rig_kernel"]

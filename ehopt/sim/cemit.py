@@ -233,7 +233,7 @@ def lane_body(
         else:
             raise UnsupportedOperation(
                 f"batched kernel: CasADi operation {_NAMES.get(op, f'code {op}')} (instruction "
-                f"{k} of Function {f.name()!r}) has no vectorised C form in ehopt.robust.cemit "
+                f"{k} of Function {f.name()!r}) has no vectorised C form in ehopt.sim.cemit "
                 f"(supported: arithmetic, comparisons, logic, if_else, fmin/fmax and libm "
                 f"functions)")
         stmts.append(f"{reg[res[0]]}={rhs};")
