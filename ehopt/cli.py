@@ -462,15 +462,29 @@ class _VersionAction(argparse.Action):
         super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
 
     def __call__(self, parser, namespace, values, option_string=None):
-        import platform
-        from importlib.metadata import version
-
         from . import __version__
 
-        # CasADi's version from its metadata: importing it would take longer than the rest
-        print(f"ehopt {__version__} (CasADi {version('casadi')}, Python "
-              f"{platform.python_version()})")
+        # sys.version starts with what platform.python_version() says (platform: 10-30 ms)
+        print(f"ehopt {__version__} (CasADi {_installed_version('casadi')}, Python "
+              f"{sys.version.split()[0]})")
         parser.exit(0)
+
+
+def _installed_version(name: str) -> str:
+    """A distribution's version without importing it (CasADi: 0.3-0.5 s) or
+    ``importlib.metadata`` (its e-mail parser: 0.05-0.1 s): the name of the
+    ``NAME-VERSION.dist-info`` folder beside the package, else the metadata."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.find_spec(name)
+    if spec is not None and spec.origin:
+        found = sorted(Path(spec.origin).parent.parent.glob(f"{name}-*.dist-info"))
+        if len(found) == 1:
+            return found[0].name[len(name) + 1 : -len(".dist-info")]
+    from importlib.metadata import version
+
+    return version(name)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -56,8 +56,6 @@ API
 from __future__ import annotations
 
 import contextlib
-import ctypes
-import ctypes.util
 import errno
 import json
 import math
@@ -149,6 +147,8 @@ def check_output_dir(path: str | os.PathLike, field: str = "--out") -> Path:
 
 # -- result sets ----------------------------------------------------------------------------------
 def _libc():
+    import ctypes.util  # here: ctypes.util imports subprocess, for every command
+
     try:
         return ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
     except OSError:  # pragma: no cover - no libc (not Linux)
@@ -161,6 +161,8 @@ _AT_FDCWD = -100
 
 def _exchange(a: Path, b: Path) -> bool:
     """Atomically exchange two paths (Linux renameat2); False if unsupported."""
+    import ctypes
+
     libc = _libc()
     fn = getattr(libc, "renameat2", None) if libc is not None else None
     if fn is None:

@@ -6,6 +6,7 @@ functions included), so a lazy import inside a function cannot hide a circle.
 
 import ast
 import functools
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -102,10 +103,14 @@ _HEAVY = {"scipy.stats", "cvxpy", "matplotlib"}  # 0.5-2.4 s each on the shared 
 
 def _imported(argv: list[str], cwd: Path = ROOT) -> tuple[int, set[str]]:
     probe = _PROBE.replace("{FAMILIES}", repr(_FAMILIES))
+    env = {**os.environ, "CC": "false"}  # nothing compiled: the imports are the question
     proc = subprocess.run([sys.executable, "-c", probe, *argv], capture_output=True, text=True,
-                          cwd=cwd, timeout=300)
+                          cwd=cwd, timeout=300, env=env)
     code, _, names = proc.stdout.strip().splitlines()[-1].partition(" ")
     return int(code), set(names.split())
+
+
+_SCIPY = {"scipy"}  # scipy.special alone is 0.3-1 s; scipy.stats 0.5-2 s
 
 
 @pytest.mark.parametrize("argv,code,forbidden", [
@@ -113,16 +118,27 @@ def _imported(argv: list[str], cwd: Path = ROOT) -> tuple[int, set[str]]:
     (["--version"], 0, _FAMILIES),
     (["--help"], 0, _FAMILIES),
     (["verify", "--help"], 0, _FAMILIES),
+    (["identify", "--help"], 0, _FAMILIES),
     (["montecarlo", "--help"], 0, _HEAVY | {"dask", "distributed", "mpmath"}),
     (["tune", "--help"], 0, _HEAVY),
-    # claim (a): the verifier needs CasADi, mpmath and scipy.stats (its Sobol sampling), no more
+    # claim (a): the verifier needs CasADi and mpmath, no SciPy (its Sobol points are
+    # ehopt.verify.sobol's), at every level
     (["verify", "proofs/step1-paper-eq25.toml", "--no-write"], 0,
-     {"cvxpy", "matplotlib", "dask", "distributed"}),
-    (["derive", "--controller", "pid"], 0, _HEAVY | {"mpmath"}),
+     _HEAVY | _SCIPY | {"dask", "distributed"}),
+    (["verify", "proofs/step1-paper-eq25.toml", "--level", "sample"], 3,
+     _HEAVY | _SCIPY | {"dask", "distributed"}),
+    (["derive", "--controller", "pid"], 0, _HEAVY | _SCIPY | {"mpmath"}),
+    # a short run without --out plots nothing (CC=false: the virtual machine, no compile)
+    (["simulate", "--duration", "0.01", "--dt", "1e-3"], 0, _HEAVY | _SCIPY | {"mpmath", "dask"}),
+    # every command's bad input: refused before the machinery of its work is imported
+    (["simulate", "--dt", "1e-300"], 2, _HEAVY | _SCIPY | {"mpmath", "dask"}),
+    (["reproduce", "--duration", "1e-5"], 2, _HEAVY | _SCIPY | {"mpmath", "dask"}),
+    (["report", "--proofs", "no-such-folder"], 2, _HEAVY | _SCIPY | {"dask"}),
+    (["identify", "no-such-log.csv"], 2, _HEAVY | _SCIPY | {"mpmath", "dask"}),
     # refused by its cost estimate, before anything is built
     (["montecarlo", "--spread", "0.1", "--n", "100000000"], 2, _HEAVY | {"dask", "mpmath"}),
     (["tune", "--bound", "1e-4", "--method", "nope"], 2, _HEAVY),
-])
+], ids=lambda v: " ".join(v)[:60] if isinstance(v, list) else "")
 def test_a_command_imports_only_what_it_needs(argv, code, forbidden):
     got, modules = _imported(argv)
     assert got == code

@@ -221,7 +221,7 @@ def verify_claim(
         raise InputError("--level", level, f"one of {', '.join(LEVELS)}")
     if not isinstance(claim, Claim):
         claim = load_claim(claim)
-    # imported before the clock starts: scipy.stats (Sobol points) costs 0.5-2 s per process
+    # imported before the clock starts (CasADi Functions, mpmath: 0.1-0.3 s per process)
     from .bnb import branch_and_bound
     from .search import sample, worst_case_search
 

@@ -285,16 +285,15 @@ def eliminate(system, sound, condition: ca.SX, neighbourhood: ca.SX, targets: li
 def _search_counterexample(system, sound, condition, neighbourhood, xt, idx, rest_sym,
                            rest_names, lo, hi, claim, affine, n_points=256, tries=24):
     """Points z of the box and W~ on the line c b(z) (or +-1), confirmed exactly."""
-    from scipy.stats import qmc  # here: importing scipy.stats costs 0.5-2 s per process
-
     from .exact import confirm
+    from .sobol import sobol
 
     zero = ca.DM.zeros(xt.numel())
     b = ca.substitute(ca.gradient(condition, xt), xt, zero)
     a = ca.substitute(condition, xt, zero)
     fz = ca.Function("elim", [rest_sym, xt], [condition, neighbourhood, a, b])
     d = len(lo)
-    pts = qmc.Sobol(max(d, 1), scramble=True, seed=7).random(n_points)[:, :d]
+    pts = sobol(max(d, 1), n_points, seed=7)[:, :d]
     # inside the box (lo (1 - u) + hi u neither overflows nor, once clipped, leaves it)
     Z = [np.clip(lo * (1 - u) + hi * u, lo, hi) for u in pts] + [np.clip(0.5 * lo + 0.5 * hi,
                                                                          lo, hi)]

@@ -78,7 +78,6 @@ from __future__ import annotations
 
 import casadi
 import numpy as np
-from scipy import special
 
 __all__ = ["IntervalFunction"]
 
@@ -467,6 +466,14 @@ def _if_else_zero(clo, chi, nc, alo, ahi, na):
 
 # Not supported on purpose: OP_ERFINV (CasADi's own approximation is only ~3e-6 accurate, so
 # bounds from scipy's erfinv would not contain its values), OP_FMOD, OP_REMAINDER, calls, ...
+def _erf(x):
+    """scipy.special.erf, imported on first use: scipy.special costs 0.3-1 s per process and
+    only claims with erf need it."""
+    from scipy import special
+
+    return special.erf(x)
+
+
 _C = casadi
 _UNARY = {
     _C.OP_ASSIGN: (lambda lo, hi: (lo, hi), lambda x: x),
@@ -491,7 +498,7 @@ _UNARY = {
     _C.OP_ASINH: (_monotone(np.arcsinh), np.arcsinh),
     _C.OP_ACOSH: (_monotone(np.arccosh, lower=0.0, dom_lo=1.0), np.arccosh),
     _C.OP_ATANH: (_monotone(np.arctanh, dom_lo=-1.0, dom_hi=1.0), np.arctanh),
-    _C.OP_ERF: (_monotone(special.erf, lower=-_ONE, upper=_ONE), special.erf),
+    _C.OP_ERF: (_monotone(_erf, lower=-_ONE, upper=_ONE), _erf),
     _C.OP_FABS: (_abs_iv, np.abs),
     _C.OP_SIGN: (_exact(np.sign), np.sign),
     _C.OP_FLOOR: (_exact(np.floor), np.floor),

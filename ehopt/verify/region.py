@@ -100,13 +100,12 @@ def _confirmed_point(problem, z: np.ndarray, grad: ca.Function) -> np.ndarray | 
 
 def _refutation_search(problem, starts: int = 4) -> tuple[np.ndarray | None, float | None]:
     """Violating point of smallest V (confirmed exactly), and V's upper bound there."""
-    from scipy.stats import qmc
-
     from .search import _evaluate
+    from .sobol import sobol
 
     lo, hi = problem.lo, problem.hi
     d = len(lo)
-    Z = lo[:, None] + (hi - lo)[:, None] * qmc.Sobol(d, seed=0).random_base2(12).T
+    Z = lo[:, None] + (hi - lo)[:, None] * sobol(d, 2**12, seed=0).T
     c, nb = _evaluate(problem, Z)
     v = np.asarray(problem.region_fn.map(Z.shape[1])(Z), dtype=float).ravel()
     bad = problem.violates(c, nb, Z) & np.isfinite(v)

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.stats import qmc
+
+from .sobol import sobol
 
 __all__ = ["SearchOutcome", "sample", "worst_case_search"]
 
@@ -68,7 +69,7 @@ def sample(problem, n_points: int = 2**16, seed: int = 0) -> SearchOutcome:
     lo, hi = problem.lo, problem.hi
     d = len(lo)
     m = max(1, int(np.ceil(np.log2(max(n_points, 2)))))
-    pts = qmc.Sobol(d, scramble=True, seed=seed).random_base2(m) if d else np.zeros((1, 0))
+    pts = sobol(d, 2**m, seed) if d else np.zeros((1, 0))
     # lo (1 - u) + hi u does not overflow for boxes wider than the largest double; clipped, since
     # a point one rounding outside the box is no counterexample
     Z = np.clip(lo[:, None] * (1 - pts.T) + hi[:, None] * pts.T, lo[:, None], hi[:, None])
