@@ -67,8 +67,9 @@ def leakage_damping(P: PlantParams) -> float:
 class MaxErrors:
     """Simulated PID maximum errors of both scenarios as a function of (log w, log Ct)."""
 
-    def __init__(self, base: PlantParams, dt: float):
+    def __init__(self, base: PlantParams, dt: float, every: int = 4):
         self.base = base
+        self.every = every  # frozen-time spectra at every ``every``-th sample
         self.sim = Simulator("pid", dt=dt)
         self.gains = self.sim.loop.controller.default_gains()
         self.scenarios = {name: load_scenario(name) for name in PAPER_PID_MAX_ERROR}
@@ -87,7 +88,8 @@ class MaxErrors:
             if not r.ok:
                 out[name] = (float("inf"), float("inf"))
                 continue
-            spec = frozen_spectrum(self.sim.loop, r, self.sim.loop.pack(P, self.gains, sc), every=4)
+            spec = frozen_spectrum(self.sim.loop, r, self.sim.loop.pack(P, self.gains, sc),
+                                  every=self.every)
             out[name] = (r.metrics["max_abs_error_m"], spec.worst)
         return out
 
@@ -254,20 +256,23 @@ def plot_map(grid: dict, fitted: PlantParams, path: Path) -> None:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", required=True, type=Path, help="output folder")
-    ap.add_argument("--short", action="store_true", help="coarse grid, few iterations (for tests)")
+    ap.add_argument("--short", action="store_true",
+                    help="coarse grid and spectra, one IPOPT iteration (for tests)")
     ap.add_argument("--dt", type=float, default=1e-4, help="integration step [s]")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
 
     defaults = PlantParams()
     base = defaults  # the fixed assumptions: every field but area_gradient and leakage
-    model = MaxErrors(base, dt=args.dt if not args.short else 2e-4)
+    # short (tests): a coarser step, a tenth of the spectra (eigenvalues were 40 % of the time),
+    # a 2 x 2 map; the same code paths
+    model = MaxErrors(base, dt=args.dt if not args.short else 2e-4, every=40 if args.short else 4)
     z0 = np.array([math.log(0.04), math.log(4e-11)])
-    result = fit(model, z0, max_iter=3 if args.short else 30)
+    result = fit(model, z0, max_iter=1 if args.short else 30)  # short: 1 iteration, 3 was 55 runs
     fitted = model.plant(result["z"])
     errors = model.errors(result["z"])
 
-    n = 3 if args.short else 9
+    n = 2 if args.short else 9
     grid = grid_map(model, np.linspace(0.02, 0.06, n), np.geomspace(1e-11, 8e-11, n))
     plot_map(grid, fitted, args.out / "pid_calibration_map.png")
 
@@ -276,7 +281,7 @@ def main(argv=None) -> int:
     for name, sc in model.scenarios.items():
         r = sim_fine.run(fitted, model.gains, sc)
         spec = frozen_spectrum(
-            sim_fine.loop, r, sim_fine.loop.pack(fitted, model.gains, sc), every=4
+            sim_fine.loop, r, sim_fine.loop.pack(fitted, model.gains, sc), every=model.every
         )
         checks[name] = {
             "max_abs_error_m": r.metrics["max_abs_error_m"],

@@ -16,13 +16,21 @@ if os.environ.get("CI", "").lower() in ("1", "true", "yes"):
 # Tests compile small C libraries into a cache of their own, fresh for every session: the user's
 # $EHOPT_CACHE_DIR never leaks in (a damaged or stale user cache cannot make tests pass or fail),
 # every session exercises cold compiles, and the subprocess tests share the libraries (they
-# inherit the environment).
-_SESSION_CACHE = tempfile.mkdtemp(prefix="ehopt-test-cache-")
+# inherit the environment). Under pytest-xdist the controller makes the folder and its workers
+# (started after this file is read, with its environment) share it: each library is compiled
+# once per session, not once per worker (jit.py renames every library into place, so two
+# workers compiling the same one at once cannot see a partial file).
+if os.environ.get("PYTEST_XDIST_WORKER") and os.environ.get("EHOPT_TEST_SESSION_CACHE"):
+    _SESSION_CACHE, _OWNER = os.environ["EHOPT_TEST_SESSION_CACHE"], False
+else:
+    _SESSION_CACHE, _OWNER = tempfile.mkdtemp(prefix="ehopt-test-cache-"), True
+    os.environ["EHOPT_TEST_SESSION_CACHE"] = _SESSION_CACHE
 os.environ["EHOPT_CACHE_DIR"] = _SESSION_CACHE
 
 
 def pytest_sessionfinish(session, exitstatus):
-    shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
+    if _OWNER:
+        shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

@@ -256,12 +256,16 @@ def test_rerun_replaces_its_own_set_and_an_interrupted_run_changes_nothing(tmp_p
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
 
-def test_short_report_and_reproduction_say_so_and_embed_the_figures(tmp_path):
+def test_short_report_and_reproduction_say_so_and_embed_the_figures(tmp_path, capsys):
+    from ehopt.cli import main
+
     proofs = tmp_path / "proofs"
     proofs.mkdir()
     (proofs / "c.toml").write_text((ROOT / "proofs" / "step1-paper-eq25.toml").read_text())
-    proc = ehopt("report", "--out", tmp_path / "rep", "--proofs", proofs, "--duration", "0.05")
-    assert proc.returncode == 0, proc.stderr
+    # in this process: the exit codes and one-line errors of a subprocess are tested above
+    code = main(["report", "--out", str(tmp_path / "rep"), "--proofs", str(proofs),
+                 "--duration", "0.05"])
+    assert code == 0, capsys.readouterr().err
     page = (tmp_path / "rep" / "report.html").read_text()
     md = (tmp_path / "rep" / "report.md").read_text()
     for fig in ("fig5_pid_low-speed", "fig8_pid_high-speed", "fig7_eso_low-speed",
