@@ -50,15 +50,7 @@ def files(tmp_path):
 # Bad input, one case per rule as `python -m ehopt` (argv with {d} for the files folder, the
 # text the one line must contain) ...
 BAD = [
-    (["simulate", "--dt", "5", "--duration", "0.1", "--method", "cvodes"],
-     "--dt: got 5.0, expected a step <= --duration = 0.1 s"),
     (["simulate", "--dt", "1e-300"], "--dt: got 1e-300, expected a step >= 1e-09 s"),
-    (["simulate", "--duration", "1e6"], "expected at most 1e+08 steps"),
-    (["simulate", "--scenario", "{d}/big-amplitude.toml"],
-     "scenario.amplitude: got 0.5, expected an amplitude below the plant's stroke"),
-    (["simulate", "--out", "{d}/a-file"], "--out: got '{d}/a-file', expected a folder"),
-    (["simulate", "--out", "/proc/ehopt-out"], "--out: got '/proc/ehopt-out', expected a folder "
-     "outside /proc"),
     (["derive", "--out", "{d}/a-file"], "--out: got '{d}/a-file'"),
     (["simulate", "--params", "{d}/plnat.toml"],
      "got '[plnat]', expected only the tables [nominal], [plant], [rig] (a misspelt table name? "
@@ -67,8 +59,16 @@ BAD = [
 ]
 
 # ... and their variants in this process through ehopt.cli.main (the same code after the
-# interpreter starts; a subprocess costs ~0.4 s of CPU)
+# interpreter starts; a subprocess costs 0.4-1 s of CPU)
 BAD_VARIANTS = [
+    (["simulate", "--dt", "5", "--duration", "0.1", "--method", "cvodes"],
+     "--dt: got 5.0, expected a step <= --duration = 0.1 s"),
+    (["simulate", "--duration", "1e6"], "expected at most 1e+08 steps"),
+    (["simulate", "--scenario", "{d}/big-amplitude.toml"],
+     "scenario.amplitude: got 0.5, expected an amplitude below the plant's stroke"),
+    (["simulate", "--out", "{d}/a-file"], "--out: got '{d}/a-file', expected a folder"),
+    (["simulate", "--out", "/proc/ehopt-out"], "--out: got '/proc/ehopt-out', expected a folder "
+     "outside /proc"),
     (["simulate", "--duration", "1e5", "--dt", "1e-3"], "expected outputs within 2 GB"),
     (["reproduce", "--duration", "1e-5"], "--duration: got 1e-05, expected at least the runs' "
      "largest step 0.0001 s"),
@@ -256,16 +256,13 @@ def test_rerun_replaces_its_own_set_and_an_interrupted_run_changes_nothing(tmp_p
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
 
-def test_short_report_and_reproduction_say_so_and_embed_the_figures(tmp_path, capsys):
-    from ehopt.cli import main
-
+def test_short_report_and_reproduction_say_so_and_embed_the_figures(tmp_path):
     proofs = tmp_path / "proofs"
     proofs.mkdir()
     (proofs / "c.toml").write_text((ROOT / "proofs" / "step1-paper-eq25.toml").read_text())
-    # in this process: the exit codes and one-line errors of a subprocess are tested above
-    code = main(["report", "--out", str(tmp_path / "rep"), "--proofs", str(proofs),
-                 "--duration", "0.05"])
-    assert code == 0, capsys.readouterr().err
+    # a subprocess: the command line the files record is the one that made them
+    proc = ehopt("report", "--out", tmp_path / "rep", "--proofs", proofs, "--duration", "0.05")
+    assert proc.returncode == 0, proc.stderr
     page = (tmp_path / "rep" / "report.html").read_text()
     md = (tmp_path / "rep" / "report.md").read_text()
     for fig in ("fig5_pid_low-speed", "fig8_pid_high-speed", "fig7_eso_low-speed",
