@@ -10,7 +10,7 @@ from ehopt.reproduce import PAPER_FIGURES, RunSpec, default_runs, reproduce
 
 
 def test_short_pipeline_writes_table_json_and_figures(tmp_path):
-    repro = reproduce(tmp_path, duration=0.3)
+    repro = reproduce(tmp_path, duration=0.05)  # the files, not the figures: 0.05 s suffices
     assert len(repro.rows) == 6
     names = {p.name for p in tmp_path.iterdir()}
     assert {
@@ -124,7 +124,7 @@ def test_paper_faithful_law_with_cvodes_low_speed():
 
 
 def test_cli_reproduce_json(capsys, tmp_path):
-    code = main(["reproduce", "--out", str(tmp_path), "--duration", "0.2", "--json"])
+    code = main(["reproduce", "--out", str(tmp_path), "--duration", "0.05", "--json"])
     out = capsys.readouterr().out
     assert code == 0
     assert len(json.loads(out)["rows"]) == 6

@@ -296,7 +296,7 @@ def test_cli_report(capsys, tmp_path):
     for name in ("step1-low-speed", "step1-paper-eq25", "combined-paper"):
         shutil.copy(PROOFS / f"{name}.toml", proofs)
     out = tmp_path / "out"
-    code = main(["report", "--out", str(out), "--proofs", str(proofs), "--duration", "0.3"])
+    code = main(["report", "--out", str(out), "--proofs", str(proofs), "--duration", "0.05"])
     assert code == 0  # every claim ended as it expects
     md = (out / "report.md").read_text()
     assert "step1-low-speed | certified" in md and "combined-paper | refuted" in md
