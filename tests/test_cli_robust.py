@@ -7,9 +7,11 @@ runs say so; help shows defaults, an example and exit codes.
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -33,9 +35,11 @@ def ehopt(*argv, cwd=None, env=None, umask=None, timeout=300):
 
 
 @pytest.fixture
-def files(tmp_path):
-    """Input files for the bad-input cases."""
-    (tmp_path / "a-file").write_text("x")
+def files():
+    """Input files for the bad-input cases, in a folder with a short name: an error shortens
+    values beyond 80 characters, and pytest's tmp_path (longer under pytest-xdist) can be."""
+    folder = Path(tempfile.mkdtemp(prefix="ehopt-bad-"))
+    (folder / "a-file").write_text("x")
     toml = {
         "plnat.toml": "[plnat]\nmass = 3.0\n",
         "mas.toml": "[plant]\nmas = 3.0\n",
@@ -43,8 +47,9 @@ def files(tmp_path):
         "big-amplitude.toml": "[scenario]\namplitude = 0.5\n",
     }
     for name, text in toml.items():
-        (tmp_path / name).write_text(text)
-    return tmp_path
+        (folder / name).write_text(text)
+    yield folder
+    shutil.rmtree(folder, ignore_errors=True)
 
 
 # Bad input, one case per rule as `python -m ehopt` (argv with {d} for the files folder, the
