@@ -26,6 +26,7 @@ The cache folder is ``$EHOPT_CACHE_DIR``, else ``$XDG_CACHE_HOME/ehopt``, else `
 from __future__ import annotations
 
 import atexit
+import contextlib
 import hashlib
 import os
 import shlex
@@ -251,6 +252,46 @@ def _compile(argv, flags, source: str, library: Path, libs=("-lm",)) -> str | No
     return None
 
 
+LOCK_WAIT_S = 900.0
+"""Longest wait for another process compiling the same library; then compile anyway."""
+
+
+@contextlib.contextmanager
+def _compile_lock(library: Path):
+    """Hold an advisory lock on ``NAME.so.lock`` while one process compiles ``library``.
+
+    Parallel processes (pytest-xdist workers, Monte Carlo or Dask workers, two shells) that miss
+    the cache for the same key would otherwise each compile the same source; with the lock the
+    second waits and then finds the first one's library. The lock is only an economy: the
+    library's correctness rests on the atomic rename and the checksum, so when locking is not
+    possible (no ``fcntl``, an unwritable lock file) or takes longer than :data:`LOCK_WAIT_S`,
+    the process compiles without it. The kernel releases the lock when its holder dies.
+    """
+    try:
+        import fcntl
+        handle = open(library.with_name(library.name + ".lock"), "a")  # noqa: SIM115
+    except (ImportError, OSError):
+        yield
+        return
+    with handle:
+        deadline = time.monotonic() + LOCK_WAIT_S
+        locked = False
+        while True:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                locked = True
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    break
+                time.sleep(0.05)
+        try:
+            yield
+        finally:
+            if locked:
+                fcntl.flock(handle, fcntl.LOCK_UN)
+
+
 def _load(functions, library: Path):
     return {f.name(): ca.external(f.name(), str(library)) for f in functions}
 
@@ -336,6 +377,7 @@ def build_library(
         ca.__version__]).encode()).hexdigest()[:20]
     library = folder / f"{name}_{key}.so"
     note = cache_note
+    problem = "missing"
     if use_cache:
         problem = _verified(library)
         if problem is None:
@@ -343,9 +385,17 @@ def build_library(
                 return NativeLibrary(load(library), library, 0.0, True, note)
             except Exception as exc:  # noqa: BLE001 - any load failure: recompile once
                 problem = f"does not load ({' '.join(str(exc).split())[:120]})"
-        if problem != "missing":
+    with _compile_lock(library):
+        if use_cache and problem == "missing" and _verified(library) is None:
+            # another process compiled it while this one waited for the lock
+            try:
+                return NativeLibrary(load(library), library, time.perf_counter() - start, True,
+                                     note)
+            except Exception as exc:  # noqa: BLE001
+                problem = f"does not load ({' '.join(str(exc).split())[:120]})"
+        if use_cache and problem != "missing":
             note = _note(f"cached library {library} is damaged ({problem}); recompiling")
-    error = _compile(argv, flags, source, library, libs)
+        error = _compile(argv, flags, source, library, libs)
     if error is not None:
         raise CompileError(error)
     try:

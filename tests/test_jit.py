@@ -122,3 +122,36 @@ def test_broken_compiler_falls_back_to_the_vm_with_a_note(tmp_path, monkeypatch,
     assert c.describe().startswith("CasADi virtual machine (")
     with pytest.raises(jit.CompileError):
         jit.compile_functions(_tiny(), name="tiny", backend="native")
+
+
+def test_two_processes_missing_the_cache_compile_the_library_once(tmp_path, monkeypatch):
+    """The compile lock: a second caller waits for the first one's library instead of compiling
+    the same source again (flock conflicts between two open files, in one process too)."""
+    import threading
+    import time
+
+    monkeypatch.setenv("EHOPT_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(jit, "_private_cache", None)
+    real, calls = jit._compile, []
+
+    def slow_compile(*args, **kwargs):
+        calls.append(1)
+        time.sleep(0.5)  # the second caller arrives while this one compiles
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(jit, "_compile", slow_compile)
+    results = []
+
+    def build():
+        results.append(jit.compile_functions(_tiny(), name="tiny"))
+
+    threads = [threading.Thread(target=build) for _ in range(2)]
+    for t in threads:
+        t.start()
+        time.sleep(0.1)
+    for t in threads:
+        t.join(60)
+    assert len(calls) == 1 and len(results) == 2
+    assert sorted(r.cached for r in results) == [False, True]
+    assert all(float(r.functions["twice_sin"](0.5)) == pytest.approx(VALUE, abs=1e-12)
+               for r in results)
