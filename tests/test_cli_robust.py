@@ -265,11 +265,17 @@ def test_short_report_and_reproduction_say_so_and_embed_the_figures(tmp_path):
     proofs = tmp_path / "proofs"
     proofs.mkdir()
     (proofs / "c.toml").write_text((ROOT / "proofs" / "step1-paper-eq25.toml").read_text())
+    for name in ("step1-low-speed", "combined-paper"):  # also tests/test_verify.py's report case
+        (proofs / f"{name}.toml").write_text((ROOT / "proofs" / f"{name}.toml").read_text())
     # a subprocess: the command line the files record is the one that made them
     proc = ehopt("report", "--out", tmp_path / "rep", "--proofs", proofs, "--duration", "0.05")
-    assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == 0, proc.stderr  # every claim ended as it expects
     page = (tmp_path / "rep" / "report.html").read_text()
     md = (tmp_path / "rep" / "report.md").read_text()
+    assert "step1-low-speed | certified" in md and "combined-paper | refuted" in md
+    assert "Certified bounds on the tracking error" in md and "Reproduction" in md
+    assert page.count("data:image/png;base64,") >= 4 and "<table>" in page
+    assert (tmp_path / "rep" / "certificates" / "combined-paper.cert.json").exists()
     for fig in ("fig5_pid_low-speed", "fig8_pid_high-speed", "fig7_eso_low-speed",
                 "fig10_eso_high-speed"):
         assert f"<img alt='{fig}' src='data:image/png;base64," in page

@@ -290,6 +290,8 @@ def test_cli_verify_exit_codes(capsys, tmp_path):
     assert "one of sample, search, sound" in err and "Traceback" not in err
 
 
+@pytest.mark.slow  # the same report and assertions in the default suite:
+# tests/test_cli_robust.py::test_short_report_and_reproduction_say_so_and_embed_the_figures
 def test_cli_report(capsys, tmp_path):
     proofs = tmp_path / "proofs"
     proofs.mkdir()
