@@ -31,6 +31,7 @@ import casadi as ca
 import numpy as np
 
 from ..jit import compile_functions
+from ..nlpsol import IterationCallback
 from .logs import Log
 from .model import CHANNELS, ModelSpec, row_step
 
@@ -366,7 +367,8 @@ class Problem:
                       "nlp_scaling_method": "none"},
         }
         if progress is not None:
-            opts["iteration_callback"] = _Iteration(progress, self.n_w, self.n_g)
+            opts["iteration_callback"] = IterationCallback(lambda k, f: progress(f), self.n_w,
+                                                          self.n_g, "id_iteration")
         solver = ca.nlpsol("identify", "ipopt", cbs["nlp"], opts)
         t0 = time.perf_counter()
         sol = solver(x0=w0, lbx=lo, ubx=hi, lbg=0.0, ubg=0.0)
@@ -452,39 +454,6 @@ class _Callback(ca.Callback):
         cb = _Callback(name, ins, outs, self._reverse)
         self._keep = cb
         return cb
-
-
-class _Iteration(ca.Callback):
-    """IPOPT's iteration callback: hands the objective to ``fn`` (a counter and a clock: free
-    next to an iteration)."""
-
-    def __init__(self, fn, nx, ng):
-        ca.Callback.__init__(self)
-        self.fn, self.nx, self.ng = fn, nx, ng
-        self.construct("id_iteration", {})
-
-    def get_n_in(self):
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self):
-        return 1
-
-    def get_name_in(self, i):
-        return ca.nlpsol_out(i)
-
-    def get_sparsity_in(self, i):
-        n = ca.nlpsol_out(i)
-        if n == "f":
-            return ca.Sparsity.dense(1)
-        if n in ("x", "lam_x"):
-            return ca.Sparsity.dense(self.nx)
-        if n in ("g", "lam_g"):
-            return ca.Sparsity.dense(self.ng)
-        return ca.Sparsity(0, 0)
-
-    def eval(self, arg):
-        self.fn(float(arg[1]))
-        return [0]
 
 
 def _dm(m, sparsity):

@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 
 from ..jit import compile_functions
+from ..nlpsol import IterationCallback
 from ..observer import load_rate_bound
 from .certify import ESO_POSITION_NOISE_L1
 from .formulation import designed_rates
@@ -245,7 +246,8 @@ def solve_nlp(problem, ev, evals, *, width: float = 1.0, count: int = 2,
                       "print_level": 0, "mu_strategy": "adaptive"},
             "print_time": False}
     if progress is not None:
-        opts["iteration_callback"] = _Progress(progress, max_iter, xvar.numel(), g.numel())
+        opts["iteration_callback"] = IterationCallback(lambda k, f: progress(k, max_iter),
+                                                      xvar.numel(), g.numel(), "tune_progress")
     solver = ca.nlpsol("tune", "ipopt", nlp_fun, opts)
     lo = np.log([d.lo for d in problem.vary])
     hi = np.log([d.hi for d in problem.vary])
@@ -270,36 +272,3 @@ def solve_nlp(problem, ev, evals, *, width: float = 1.0, count: int = 2,
                "objective": float(sol["f"]), "backend": compiled.backend,
                "compile_s": compiled.compile_s, "wall_s": time.perf_counter() - clock},
     )
-
-
-class _Progress(ca.Callback):
-    """IPOPT iteration callback forwarding the iteration count to a progress function."""
-
-    def __init__(self, fn, total, nx, ng):
-        ca.Callback.__init__(self)
-        self.fn, self.total, self.nx, self.ng, self.k = fn, total, nx, ng, 0
-        self.construct("tune_progress", {})
-
-    def get_n_in(self):
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self):
-        return 1
-
-    def get_name_in(self, i):
-        return ca.nlpsol_out(i)
-
-    def get_sparsity_in(self, i):
-        n = ca.nlpsol_out(i)
-        if n in ("f",):
-            return ca.Sparsity.dense(1)
-        if n in ("x", "lam_x"):
-            return ca.Sparsity.dense(self.nx)
-        if n in ("g", "lam_g"):
-            return ca.Sparsity.dense(self.ng)
-        return ca.Sparsity(0, 0)
-
-    def eval(self, arg):
-        self.k += 1
-        self.fn(self.k, self.total)
-        return [0]
