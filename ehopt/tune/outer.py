@@ -183,14 +183,17 @@ def robust_tune(problem: TuningProblem, unc: Uncertainty, method: str = "lmi", *
                                              for e in evs),
             "certified_bound_m": out.certified_bound_m,
             "candidates": len(an.plants), "violators": len(viol), "added": len(added),
-            "worst": worst, "sensitivity": dict(zip(unc.spreads.parameters, an.sensitivity)),
+            "worst": {**worst, "binding": an.binding(w)},
+            "sensitivity": dict(zip(unc.spreads.parameters, an.sensitivity)),
+            "sensitivity_by_constraint": an.sensitivity_by_constraint,
             "gains": out.gains.to_dict(), "tune_s": t_tune, "analysis_s": t_an,
             "analysis_phases_s": an.wall_s,
         })
         e_w = max(v["max_abs_error_m"] for v in worst["scenarios"].values())
         say("analysis", f"round {r + 1}: {len(viol)} violator(s) in {len(an.plants)} plants "
                         f"({t_an:.1f} s); worst normalised violation {worst['score']:.3g} "
-                        f"(max |e1| {1e3 * e_w:.4g} mm, {worst['source']})")
+                        f"(max |e1| {1e3 * e_w:.4g} mm, {worst['source']}, worst in "
+                        f"{an.binding(w)})")
         if not viol:
             break
         for i in added:
@@ -204,12 +207,20 @@ def robust_tune(problem: TuningProblem, unc: Uncertainty, method: str = "lmi", *
         i = viol[0]
         row = max(an.rows[i], key=lambda x: (x["status"] != "ok", x["max_abs_error_m"]))
         plant = an.plants[i].params(unc.spreads, problem.model, problem.rig)
+        name = an.binding(i)  # "max |e1| (high-speed)" or "max |u| (...)"
         if row["status"] != "ok":
             binding = (f"simulation ({row['scenario']}, plant found by the analysis)",
                        row["message"], "completes", "")
+        elif name.startswith("max |u|"):
+            scen = name[name.index("(") + 1:-1]
+            u = next(x["max_abs_u"] for x in an.rows[i] if x["scenario"] == scen)
+            binding = (f"max |u| ({scen}, plant found by the analysis)", u,
+                       problem.u_margin * problem.plant.input_limit, "V")
         else:
-            binding = (f"simulated max |e1| ({row['scenario']}, plant found by the analysis)",
-                       row["max_abs_error_m"], problem.bound, "m")
+            scen = name[name.index("(") + 1:-1] if name else row["scenario"]
+            e = next(x["max_abs_error_m"] for x in an.rows[i] if x["scenario"] == scen)
+            binding = (f"simulated max |e1| ({scen}, plant found by the analysis)",
+                       e, problem.bound, "m")
         raise RobustInfeasible(binding, robust.outcome, robust, plant)
     if copts:
         t3 = time.perf_counter()

@@ -30,7 +30,7 @@ from ..robust.spreads import SpreadSet
 from ..sim.batch import BatchSimulator
 
 __all__ = ["Plant", "Uncertainty", "Analysis", "analyse", "analysis_seed", "validation_seed",
-           "score_rows", "FAILED_SCORE"]
+           "score_rows", "constraint_scores", "constraint_names", "corner_set", "FAILED_SCORE"]
 
 FAILED_SCORE = 1e3
 """Normalised violation of a run that did not complete (pressure out of range, not finite)."""
@@ -126,31 +126,54 @@ class Plant:
                 for s in spreads.spreads}
 
 
+def constraint_names(problem) -> list[str]:
+    """Names of the analysis' constraints, in the column order of :func:`constraint_scores`."""
+    return [f"{kind} ({scen.name})" for scen in problem.scenarios
+            for kind in ("max |e1|", "max |u|")]
+
+
+def constraint_scores(problem, rows: list[list[dict]]) -> np.ndarray:
+    """Normalised violation per plant (row) and constraint (column, :func:`constraint_names`):
+    max |e1| / bound and max |u| / (u_margin u_max) of each scenario; a run that did not complete
+    counts :data:`FAILED_SCORE` for both constraints of its scenario."""
+    ulim = problem.u_margin * problem.plant.input_limit
+    order = {scen.name: k for k, scen in enumerate(problem.scenarios)}
+    out = np.zeros((len(rows), 2 * len(order)))
+    for i, per in enumerate(rows):
+        for k, r in enumerate(per):
+            c = 2 * order.get(r.get("scenario"), k)
+            if r["status"] != "ok":
+                out[i, c:c + 2] = FAILED_SCORE
+            else:
+                out[i, c:c + 2] = r["max_abs_error_m"] / problem.bound, r["max_abs_u"] / ulim
+    return out
+
+
 def score_rows(problem, rows: list[list[dict]]) -> np.ndarray:
     """Normalised violation per plant: the largest over scenarios of max |e1| / bound and
     max |u| / (u_margin u_max); :data:`FAILED_SCORE` for a run that did not complete."""
-    ulim = problem.u_margin * problem.plant.input_limit
-    out = np.zeros(len(rows))
-    for i, per in enumerate(rows):
-        v = 0.0
-        for r in per:
-            if r["status"] != "ok":
-                v = max(v, FAILED_SCORE)
-                continue
-            v = max(v, r["max_abs_error_m"] / problem.bound, r["max_abs_u"] / ulim)
-        out[i] = v
-    return out
+    if not rows:
+        return np.zeros(0)
+    return constraint_scores(problem, rows).max(axis=1)
 
 
 @dataclass
 class Analysis:
-    """One analysis of a gain set: every plant looked at, its scores and rows, the violators."""
+    """One analysis of a gain set: every plant looked at, its scores and rows, the violators.
+
+    ``scores`` is the combined normalised violation (the largest over ``constraints``),
+    ``by_constraint`` its columns; ``sensitivity`` the fit of the combined score,
+    ``sensitivity_by_constraint`` one fit per constraint (name -> slopes per spread parameter).
+    """
 
     plants: list
     scores: np.ndarray
     rows: list
     sensitivity: list
     wall_s: dict = field(default_factory=dict)
+    constraints: list = field(default_factory=list)
+    by_constraint: np.ndarray | None = None
+    sensitivity_by_constraint: dict = field(default_factory=dict)
 
     def order(self) -> list[int]:
         return [int(i) for i in np.argsort(-self.scores, kind="stable")]
@@ -161,6 +184,12 @@ class Analysis:
     @property
     def worst(self) -> int:
         return self.order()[0]
+
+    def binding(self, i: int) -> str:
+        """The constraint with the largest normalised violation on plant ``i``."""
+        if self.by_constraint is None or not self.constraints:
+            return ""
+        return self.constraints[int(np.argmax(self.by_constraint[i]))]
 
 
 class PlantRunner:
@@ -220,7 +249,8 @@ def _montecarlo_rows(results) -> list[list[dict]]:
 
 
 def _sensitivity(Z: np.ndarray, scores: np.ndarray) -> np.ndarray:
-    """Slopes of log(normalised violation) against the standard draws (least squares)."""
+    """Slopes of log(normalised violation) against the standard draws (least squares); one
+    column of slopes per column of ``scores`` when it is a matrix."""
     y = np.log(np.clip(scores, 1e-6, FAILED_SCORE))
     X = np.hstack([np.ones((len(Z), 1)), Z])
     coef, *_ = np.linalg.lstsq(X, y, rcond=None)
@@ -228,15 +258,30 @@ def _sensitivity(Z: np.ndarray, scores: np.ndarray) -> np.ndarray:
 
 
 def _corners(b: np.ndarray, uniform: np.ndarray) -> list[np.ndarray]:
-    """Box corners the sensitivity points to: every parameter at the extreme its slope says, and
-    only the parameters with at least a quarter of the largest slope (the others nominal)."""
-    if not np.any(b):
-        return []
+    """Box corners the sensitivity points to: every uniform parameter at the end its slope's sign
+    says (the all-unfavourable corner; normal ones nominal), and only the parameters with at least
+    a quarter of the largest slope of the uniform ones (the others nominal)."""
     full = np.where(uniform, np.sign(b), 0.0)
-    big = np.where(np.abs(b) >= 0.25 * np.abs(b).max(), full, 0.0)
+    if not np.any(full):
+        return []
+    # a quarter of the largest slope of a parameter that goes to a corner (a normal one does not)
+    big = np.where(np.abs(b) >= 0.25 * np.abs(np.where(uniform, b, 0.0)).max(), full, 0.0)
     out = [full]
     if not np.array_equal(big, full):
         out.append(big)
+    return out
+
+
+def corner_set(slopes: list[np.ndarray], uniform: np.ndarray) -> list[np.ndarray]:
+    """The corners of every fit in ``slopes`` (:func:`_corners`), in order, without repeats and
+    without the nominal point (a fit with no uniform slope points nowhere)."""
+    out, seen = [], set()
+    for b in slopes:
+        for c in _corners(np.asarray(b, float), uniform):
+            key = tuple(float(v) for v in c)
+            if key not in seen and np.any(c):
+                seen.add(key)
+                out.append(np.array(key))
     return out
 
 
@@ -254,6 +299,16 @@ def _moves(z: np.ndarray, b: np.ndarray, lim: np.ndarray, top: int = 3) -> list[
     return out
 
 
+def _flips(z: np.ndarray, uniform: np.ndarray) -> list[np.ndarray]:
+    """The corners next to corner ``z``: one uniform parameter at its other end."""
+    out = []
+    for j in np.flatnonzero(uniform & (z != 0)):
+        zj = z.copy()
+        zj[j] = -zj[j]
+        out.append(zj)
+    return out
+
+
 def analyse(problem, unc: Uncertainty, gains, round_: int, runner: PlantRunner,
             progress=None, passes: int = 2) -> Analysis:
     """Look for the worst plants of the box for ``gains`` (see the module docstring)."""
@@ -266,38 +321,96 @@ def analyse(problem, unc: Uncertainty, gains, round_: int, runner: PlantRunner,
     for i in range(unc.samples):
         noise_seed = int(np.random.SeedSequence([seed, i, 1]).generate_state(1)[0])
         plants.append(Plant(tuple(spreads.draws(seed, i)), noise_seed, "sample"))
-    scores = score_rows(problem, rows)
+    names = constraint_names(problem)
+    S = constraint_scores(problem, rows)
+    scores = S.max(axis=1)
     t_mc = time.perf_counter() - t0
     Z = np.array([p.z for p in plants])
     b = _sensitivity(Z, scores)
+    B = _sensitivity(Z, S)  # one column of slopes per constraint
     uniform = np.array([s.distribution == "uniform" for s in spreads.spreads])
     lim = np.where(uniform, 1.0, 3.0)
-    worst = plants[int(np.argmax(scores))]
-    extra = [Plant(tuple(c), worst.noise_seed, "corner") for c in _corners(b, uniform)]
+    # each constraint's corners with the noise seed of the sample worst in that constraint; the
+    # combined fit's last (it is what the analysis tried before it fitted per constraint)
     seen = {p.z for p in plants}
+    corners = []
+    for c, slope in [*((c, B[:, c]) for c in range(len(names))), (None, b)]:
+        w = plants[int(np.argmax(S[:, c] if c is not None else scores))]
+        for z in corner_set([slope], uniform):
+            q = Plant(tuple(float(v) for v in z), w.noise_seed, "corner")
+            if q.z not in seen:
+                seen.add(q.z)
+                corners.append(q)
     t1 = time.perf_counter()
+    n0 = len(plants)
+
+    def _extend(cand, r):
+        nonlocal S, scores
+        sc = constraint_scores(problem, r)
+        plants.extend(cand)
+        rows.extend(r)
+        S = np.vstack([S, sc])
+        scores = np.concatenate([scores, sc.max(axis=1)])
+        parent.update(zip((c.z for c in cand), sc.max(axis=1)))
+        worst_c.update(zip((c.z for c in cand), np.argmax(sc, axis=1)))
+        return sc
+
+    # the corners are always run (also with refine = 0); the search from the worst few
     frontier = [plants[i] for i in np.argsort(-scores, kind="stable")[:unc.refine]]
-    for k in range(passes if unc.refine else 0):
-        cand = list(extra) if k == 0 else []
+    parent = dict(zip((p.z for p in plants), scores))
+    worst_c = dict(zip((p.z for p in plants), np.argmax(S, axis=1)))
+    for k in range(passes):
+        cand = list(corners) if k == 0 else []
         for p in frontier:
-            for z in _moves(np.array(p.z), b, lim):
+            # along the fit of the constraint that binds on this plant
+            for z in _moves(np.array(p.z), B[:, worst_c[p.z]], lim):
                 q = Plant(tuple(z), p.noise_seed, "refined")
                 if q.z not in seen:
                     cand.append(q)
                     seen.add(q.z)
         if not cand:
             break
-        r = runner.run(gains, cand)
-        s = score_rows(problem, r)
-        parent = {p.z: sc for p, sc in zip(plants, scores)}
-        plants += cand
-        rows += r
-        scores = np.concatenate([scores, s])
+        base = max((parent[p.z] for p in frontier), default=0.0)
+        sc = _extend(cand, runner.run(gains, cand))
+        s = sc.max(axis=1)
         # the next pass continues from the moves that made things worse than their start
-        base = max(parent.get(p.z, 0.0) for p in frontier) if frontier else 0.0
-        frontier = [c for c, sc in zip(cand, s) if c.source == "refined" and sc > base][
+        frontier = [c for c, v in zip(cand, s) if c.source == "refined" and v > base][
             :unc.refine]
         if not frontier:
             break
+    # then from the worst corners, one uniform parameter flipped to its other end at a time: the
+    # signs of the small slopes are within the fit's scatter (the |u| peaks on the rig are set by
+    # the noise as much as by them), and the pattern search's half steps cannot flip a corner
+    frontier = [plants[i] for i in np.argsort(-scores, kind="stable")
+                if plants[i].source == "corner"][:unc.refine]
+    base = 0.0
+    for _ in range(passes if frontier else 0):
+        cand = []
+        for p in frontier:
+            for z in _flips(np.array(p.z), uniform):
+                q = Plant(tuple(z), p.noise_seed, "corner")
+                if q.z not in seen:
+                    cand.append(q)
+                    seen.add(q.z)
+        if not cand:
+            break
+        base = max(base, max(parent[p.z] for p in frontier))
+        sc = _extend(cand, runner.run(gains, cand))
+        up = [j for j in np.argsort(-sc.max(axis=1), kind="stable") if sc[j].max() > base]
+        frontier = [cand[j] for j in up[:unc.refine]]
+        if not frontier:
+            break
+    # and the worst plant with the noise seeds of the worst samples (the peaks of |u| and of the
+    # error depend on the noise realisation too)
+    w = plants[int(np.argmax(scores))]
+    cand = [Plant(w.z, plants[i].noise_seed, "noise") for i in np.argsort(-scores[:n0],
+                                                                             kind="stable")
+            if plants[i].noise_seed != w.noise_seed][:unc.refine]
+    if cand:
+        _extend(cand, runner.run(gains, cand))
+    params = spreads.parameters
     return Analysis(plants, scores, rows, b.tolist(),
-                    {"montecarlo_s": t_mc, "refine_s": time.perf_counter() - t1})
+                    {"montecarlo_s": t_mc, "refine_s": time.perf_counter() - t1},
+                    constraints=names, by_constraint=S,
+                    sensitivity_by_constraint={n: dict(zip(params, B[:, c].tolist()))
+                                               for c, n in enumerate(names)})

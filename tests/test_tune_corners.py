@@ -1,0 +1,162 @@
+"""The robust analysis' corners (issue 13 point 2): one sensitivity fit per constraint, so the
+corner that is unfavourable for |u| is tried even when the tracking error dominates the combined
+score and points the other way. A fake plant runner with synthetic figures (no simulation)."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from ehopt.robust.spreads import SpreadSet
+from ehopt.tune import TuningProblem
+from ehopt.tune.robust import (
+    FAILED_SCORE,
+    Uncertainty,
+    _corners,
+    analyse,
+    constraint_names,
+    constraint_scores,
+    corner_set,
+)
+
+SPREADS = SpreadSet.uniform(0.2).merged(SpreadSet.from_dict(
+    {"valve_bandwidth": 0.2, "noise_position": 0.5, "noise_pressure": 0.5}))
+N = len(SPREADS.spreads)
+E_SLOPE = 0.02 * np.ones(N)
+"""log(max|e1| / bound) per standard draw: every parameter up makes the error (slightly) worse."""
+U_SLOPE = -0.08 * np.ones(N)
+"""log(max|u| / u_lim): every parameter down asks for more input, at a steeper rate."""
+E0, U0 = 0.8, 0.5
+"""Normalised error and input at the nominal plant: the error dominates the combined score."""
+
+
+class FakeRunner:
+    """A :class:`ehopt.tune.robust.PlantRunner` whose figures are smooth functions of ``z``:
+    ``e = E0 exp(E_SLOPE z) bound``, ``u = U0 exp(U_SLOPE z) u_lim`` (both scenarios alike)."""
+
+    def __init__(self, problem, fail=None, e0=E0, u0=U0):
+        self.problem, self.fail, self.e0, self.u0 = problem, fail, e0, u0
+        self.ulim = problem.u_margin * problem.plant.input_limit
+        self.runs = 0
+
+    def _row(self, z, name):
+        z = np.asarray(z, float)
+        ok = self.fail is None or not self.fail(z)
+        return {"max_abs_error_m": float(self.e0 * np.exp(E_SLOPE @ z) * self.problem.bound),
+                "max_abs_u": float(self.u0 * np.exp(U_SLOPE @ z) * self.ulim), "rms_du_dt": 1.0,
+                "status": "ok" if ok else "failed", "message": "" if ok else "pressure",
+                "scenario": name}
+
+    def montecarlo(self, gains, n, seed, progress=False):
+        out = []
+        for scen in self.problem.scenarios:
+            rows = [self._row(SPREADS.draws(seed, i), scen.name) for i in range(n)]
+            out.append(SimpleNamespace(
+                metrics={k: np.array([r[k] for r in rows])
+                         for k in ("max_abs_error_m", "max_abs_u", "rms_du_dt")},
+                status=[r["status"] for r in rows], message=[r["message"] for r in rows],
+                spec=SimpleNamespace(scenario=scen)))
+        return out
+
+    def run(self, gains, plants):
+        self.runs += len(plants)
+        return [[self._row(p.z, s.name) for s in self.problem.scenarios] for p in plants]
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return TuningProblem.create("rbfsmeso-corrected", bound=1e-3, duration=0.1)
+
+
+def _analysis(problem, **kw):
+    unc = Uncertainty(SPREADS, samples=64, seed=3, **kw)
+    runner = FakeRunner(problem)
+    return analyse(problem, unc, None, 0, runner), runner
+
+
+def test_combined_fit_misses_the_input_corner_the_per_constraint_fit_finds(problem):
+    an, _ = _analysis(problem)
+    uniform = np.ones(N, bool)
+    u_corner = tuple(np.sign(U_SLOPE))  # every parameter at its low end
+    # the Monte Carlo alone finds no violator, and the combined score's fit points to the
+    # error's corner (the old analysis' only corners), where nothing is violated either
+    samples = [i for i, p in enumerate(an.plants) if p.source == "sample"]
+    assert max(an.scores[i] for i in samples) < 1.0
+    old = {tuple(c) for c in corner_set([np.array(an.sensitivity)], uniform)}
+    assert u_corner not in old and tuple(np.sign(E_SLOPE)) in old
+    runner = FakeRunner(problem)
+    from ehopt.tune.robust import Plant
+
+    old_rows = runner.run(None, [Plant(c, 0, "corner") for c in old])
+    assert constraint_scores(problem, old_rows).max() < 1.0
+    # the fit per constraint has the signs of the synthetic slopes
+    sens = an.sensitivity_by_constraint
+    assert set(sens) == set(constraint_names(problem)) == set(an.constraints)
+    for name, slope in sens.items():
+        want = E_SLOPE if name.startswith("max |e1|") else U_SLOPE
+        assert np.allclose(list(slope.values()), want, atol=1e-6)
+    # and the new analysis tries the |u| corner and reports it as a violator, bound by |u|
+    hits = [i for i in an.violators() if an.plants[i].z == u_corner]
+    assert hits, [an.plants[i].z for i in an.violators()]
+    i = hits[0]
+    assert an.plants[i].source == "corner"
+    assert an.scores[i] == pytest.approx(U0 * np.exp(-U_SLOPE.sum()))
+    assert an.binding(i).startswith("max |u|")
+
+
+def test_corners_are_tried_without_refinement_and_are_in_the_box_and_distinct(problem):
+    an, runner = _analysis(problem, refine=0)
+    corners = [p.z for p in an.plants if p.source == "corner"]
+    assert corners and runner.runs == len(corners)  # no pattern search, the corners still run
+    assert len(set(corners)) == len(corners)
+    assert all(set(z) <= {-1.0, 0.0, 1.0} and any(z) for z in corners)
+    assert not [p for p in an.plants if p.source == "refined"]
+    assert len({(p.z, p.noise_seed) for p in an.plants}) == len(an.plants)
+
+
+@pytest.mark.parametrize("e0, u0, slope", [(E0, U0, E_SLOPE), (0.2, 0.9, U_SLOPE)])
+def test_pattern_search_follows_the_binding_constraint(problem, e0, u0, slope):
+    unc = Uncertainty(SPREADS, samples=64, seed=3, refine=1)
+    an = analyse(problem, unc, None, 0, FakeRunner(problem, e0=e0, u0=u0))
+    samples = [i for i, p in enumerate(an.plants) if p.source == "sample"]
+    worst = an.plants[max(samples, key=lambda i: an.scores[i])]
+    refined = [p for p in an.plants if p.source == "refined"]
+    # the first move of the worst sample: a step along the sign of its binding constraint's fit
+    step = np.clip(np.array(worst.z) + 0.5 * np.sign(slope), -1.0, 1.0)
+    assert refined and np.allclose(refined[0].z, step)
+    assert all(-1.0 <= v <= 1.0 for p in refined for v in p.z)
+
+
+def test_corner_set_dedupes_and_keeps_the_box():
+    uniform = np.array([True, True, True, False])
+    b1 = np.array([0.5, -0.1, 0.02, 0.9])  # the normal parameter stays nominal
+    b2 = np.array([1.0, -0.3, 0.01, -2.0])  # same signs: the same full corner
+    cs = corner_set([b1, b2, np.zeros(4), np.array([0.0, 0.0, 0.0, 1.0])], uniform)
+    keys = [tuple(c) for c in cs]
+    assert len(keys) == len(set(keys))
+    assert (1.0, -1.0, 1.0, 0.0) in keys and (1.0, 0.0, 0.0, 0.0) in keys
+    assert (1.0, -1.0, 0.0, 0.0) in keys  # b2's large-slopes corner
+    assert all(np.all(np.abs(c) <= 1.0) and c[3] == 0.0 and np.any(c) for c in cs)
+    assert _corners(np.zeros(4), uniform) == []
+
+
+def test_a_failed_run_counts_for_both_constraints_of_its_scenario(problem):
+    ok = {"status": "ok", "max_abs_error_m": 5e-4, "max_abs_u": 4.0, "scenario": "low-speed"}
+    bad = {"status": "failed", "max_abs_error_m": 0.0, "max_abs_u": 0.0,
+           "scenario": "high-speed"}
+    s = constraint_scores(problem, [[ok, bad]])
+    names = constraint_names(problem)
+    assert names == ["max |e1| (low-speed)", "max |u| (low-speed)",
+                     "max |e1| (high-speed)", "max |u| (high-speed)"]
+    ulim = problem.u_margin * problem.plant.input_limit
+    assert s[0].tolist() == pytest.approx([0.5, 4.0 / ulim, FAILED_SCORE, FAILED_SCORE])
+
+
+def test_a_failed_corner_is_a_violator(problem):
+    unc = Uncertainty(SPREADS, samples=64, seed=3, refine=0)
+    runner = FakeRunner(problem, fail=lambda z: bool(np.all(z == -1.0)))
+    an = analyse(problem, unc, None, 0, runner)
+    i = an.violators()[0]
+    assert an.scores[i] == FAILED_SCORE and an.plants[i].z == tuple(-np.ones(N))
