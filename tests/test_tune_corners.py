@@ -160,3 +160,39 @@ def test_a_failed_corner_is_a_violator(problem):
     an = analyse(problem, unc, None, 0, runner)
     i = an.violators()[0]
     assert an.scores[i] == FAILED_SCORE and an.plants[i].z == tuple(-np.ones(N))
+
+
+def test_adaptation_scale_search_keeps_the_largest_scale_that_passes(problem):
+    """A fake evaluator: |u| grows with the learning (gamma_g), the error as it shrinks."""
+    from dataclasses import replace as dc_replace
+
+    from ehopt.controllers.adaptive import AdaptiveGains
+    from ehopt.tune.adaptation import adaptation_names, removable, scale_adaptation
+    from ehopt.tune.formulation import ScenarioEval
+
+    g = AdaptiveGains(gamma_f2=10.0, gamma_g=300.0)
+    ulim = problem.u_margin * problem.plant.input_limit
+
+    def evaluator(gains, pb):
+        learn = gains.gamma_g / 300.0
+        return [ScenarioEval(s.name, "ok", "", problem.bound * (0.8 + 0.3 * (1 - learn) ** 4),
+                             1.0, ulim * (0.9 + 0.15 * learn), problem.plant.return_pressure,
+                             problem.plant.supply_pressure, 0.0) for s in pb.scenarios]
+
+    working = [problem, dc_replace(problem)]
+    found = scale_adaptation(working, g, evaluator)
+    # 1: |u| 1.05 u_lim; 0.5: |u| 0.975, error 0.82 bound; both constraints hold from there
+    assert found.scale == 0.5
+    assert found.gains.gamma_f2 == pytest.approx(5.0) and found.gains.gamma_g == 150.0
+    assert [t["scale"] for t in found.tries] == [1.0, 0.5]
+    assert found.tries[0]["violations"][0].startswith("max |u|")
+    assert "x0.5" in found.message and "\n" not in found.message
+    d = found.to_dict()
+    assert d["scale"] == 0.5 and d["gamma_g"] == 150.0
+    # an error bound no scale meets: none kept, the gains unchanged
+    tight = dc_replace(problem, bound=0.5 * problem.bound)
+    none = scale_adaptation([tight], g, evaluator)
+    assert none.scale is None and none.gains == g and len(none.tries) == 6
+    assert adaptation_names(problem, g) == ("gamma_f2", "gamma_g")
+    assert adaptation_names(problem, g.replace(gamma_f2=0.0, gamma_g=0.0)) == ()
+    assert removable("max |u| (high-speed, plant 1)") and not removable("loop bandwidth")

@@ -14,6 +14,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 from ..robust.spreads import changed_fields
+from .adaptation import adaptation_names, removable, scale_adaptation
 from .certify import worst as worst_bound
 from .formulation import Evaluator, TuningProblem
 from .robust import Plant, PlantRunner, Uncertainty, analyse
@@ -36,6 +37,7 @@ class RobustOutcome:
     phases: dict = field(default_factory=dict)
     start: dict | None = None
     wall_s: float = 0.0
+    adaptation: list = field(default_factory=list)
 
     @property
     def gains(self):
@@ -146,21 +148,42 @@ def robust_tune(problem: TuningProblem, unc: Uncertainty, method: str = "lmi", *
             if rep.changed:
                 say("tune", rep.message)
                 current, start_certs = _with_start(current, g), None
-        try:
-            out = tune(current, method, working=[replace(pb, start=current.start)
-                                                 for pb in working],
-                       progress=progress, solver_options=solver_options, evaluator=ev,
-                       cert_noise=noise, certify_options=copts,
-                       start_certificates=start_certs)
-        except Infeasible as exc:
+        failure, adapted = None, None
+        while True:
+            try:
+                out = tune(current, method, working=[replace(pb, start=current.start)
+                                                     for pb in working],
+                           progress=progress, solver_options=solver_options, evaluator=ev,
+                           cert_noise=noise, certify_options=copts,
+                           start_certificates=start_certs)
+                failure = None
+                break
+            except Infeasible as exc:
+                failure = exc
+                prev = robust.outcome.gains if robust.outcome is not None else None
+                if (adapted is not None or prev is None or not removable(exc.binding[0])
+                        or not adaptation_names(problem, prev)):
+                    break
+                # the LMI step cannot remove a violation the learning causes: scale the
+                # adaptation gains (no LMI decisions) and tune again from there
+                adapted = scale_adaptation(working, prev, ev)
+                say("tune", adapted.message)
+                robust.adaptation.append({"round": r, "binding_constraint": exc.binding[0],
+                                          **adapted.to_dict()})
+                if adapted.scale is None or adapted.scale == 1.0:
+                    break
+                current, start_certs = _with_start(current, adapted.gains), None
+        if failure is not None:
+            exc = failure
             phases["tune_s"] += time.perf_counter() - t0
             rounds.append({"round": r, "working_set_size": len(working), "feasible": False,
                            "binding_constraint": exc.binding[0], "round_start": round_start,
+                           "adaptation": None if adapted is None else adapted.to_dict(),
                            "tune_s": time.perf_counter() - t0})
             robust.outcome, robust.wall_s = exc.outcome, time.perf_counter() - clock
             raise RobustInfeasible(exc.binding, exc.outcome, robust,
                                    _plant_of_binding(exc.binding[0], working,
-                                                     exc.outcome.working_after)) from None
+                                                     exc.outcome.working_after))
         t_tune = time.perf_counter() - t0
         phases["tune_s"] += t_tune
         robust.outcome = out
@@ -179,6 +202,7 @@ def robust_tune(problem: TuningProblem, unc: Uncertainty, method: str = "lmi", *
         rounds.append({
             "round": r, "working_set_size": len(working), "feasible": True,
             "round_start": round_start,
+            "adaptation": None if adapted is None else adapted.to_dict(),
             "simulated_max_abs_error_m": max(e.max_abs_error_m for evs in out.working_after
                                              for e in evs),
             "certified_bound_m": out.certified_bound_m,

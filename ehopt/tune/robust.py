@@ -8,11 +8,19 @@ violators, retune, until the analysis finds none within its budget. See docs/tun
   the set (the LMI route's bounds are maxima over the frozen models of every plant).
 * **Analysis** (:func:`analyse`) of the current gains: a batched Monte Carlo of ``samples``
   plants (new ones each round) through :class:`ehopt.sim.batch.BatchSimulator` (both
-  scenarios), a linear fit of each plant's normalised violation against its standard draws
-  (the sensitivity), the box corners that fit points to, and a local pattern search from the
-  worst few plants along the most sensitive directions. Every plant whose normalised violation
-  exceeds 1 is a violator; the worst ``add`` enter the working set (the others are checked again
-  at the next round, so the loop still stops only when none is left).
+  scenarios); each plant's normalised violation per constraint (:func:`constraint_scores`:
+  max |e1| / bound and max |u| / (u_margin u_max) per scenario, :data:`FAILED_SCORE` for both
+  constraints of a scenario whose run failed) and combined (their largest); one log-linear fit
+  per constraint against the standard draws (the sensitivities; the combined score's fit too,
+  kept as ``sensitivity``). A single fit of the combined score follows the constraint that is
+  the largest on most samples and can miss another's corner, so the analysis runs, for every
+  constraint's fit and the combined one, the all-unfavourable corner and the large-slopes-only
+  corner (:func:`corner_set`, deduplicated); then a pattern search from the worst few plants,
+  each along the fit of the constraint that binds on it; then the corners next to the worst
+  corners (one parameter flipped: small slopes are within the fit's scatter); then the worst
+  plant with other noise seeds. Every plant whose combined score exceeds 1 is a violator; the
+  worst ``add`` enter the working set (the others are checked again at the next round, so the
+  loop still stops only when none is left).
 * Plants are points ``z`` of the standard box (``value = nominal (1 + s z)``,
   :meth:`ehopt.robust.spreads.SpreadSet.apply`) with a noise seed; their params files re-run
   with ``ehopt simulate --params``.

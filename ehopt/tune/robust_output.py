@@ -43,6 +43,7 @@ def robust_json(robust, start=None) -> dict:
         "phases_s": robust.phases,
         "wall_s": robust.wall_s,
         "loop_bandwidth_limit_rad_s": pb.loop_bandwidth_max,
+        "adaptation": robust.adaptation,
     }
     v = robust.validation
     if v is not None:
