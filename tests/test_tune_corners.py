@@ -196,3 +196,90 @@ def test_adaptation_scale_search_keeps_the_largest_scale_that_passes(problem):
     assert adaptation_names(problem, g) == ("gamma_f2", "gamma_g")
     assert adaptation_names(problem, g.replace(gamma_f2=0.0, gamma_g=0.0)) == ()
     assert removable("max |u| (high-speed, plant 1)") and not removable("loop bandwidth")
+
+
+def test_robust_loop_scales_the_adaptation_when_the_lmi_tune_cannot_remove_a_u_violator(
+        monkeypatch):
+    """The outer loop with its pieces faked (no simulation, no solve): round 1's analysis finds a
+    corner where |u| is over the margin while gamma_g > 150; round 2's tune on the set is then
+    infeasible on |u|, the loop scales the adaptation gains by 0.5 and tunes again, feasible."""
+    from ehopt.controllers.adaptive import AdaptiveGains
+    from ehopt.tune import outer
+    from ehopt.tune.formulation import ScenarioEval
+    from ehopt.tune.robust import Analysis, Plant
+    from ehopt.tune.run import Infeasible
+    from ehopt.tune.start import StartReport
+
+    pb = TuningProblem.create("rbfsmeso-adaptive", bound=1e-3, duration=0.1,
+                              start=AdaptiveGains(gamma_f2=10.0, gamma_g=300.0),
+                              require_certificate=False)
+    ulim = pb.u_margin * pb.plant.input_limit
+    corner = tuple(-np.ones(N))
+
+    def figures(g, plant_pb):
+        hot = plant_pb.plant != pb.plant and g.gamma_g > 150.0  # the corner, learning fast
+        return [ScenarioEval(s.name, "ok", "", 0.8e-3, 1.0, (1.05 if hot else 0.9) * ulim,
+                             plant_pb.plant.return_pressure, plant_pb.plant.supply_pressure, 0.0)
+                for s in plant_pb.scenarios]
+
+    class FakeEvaluator:
+        def __init__(self, problem):
+            pass
+
+        def __call__(self, g, plant_pb=None):
+            return figures(g, plant_pb or pb)
+
+    def fake_tune(current, method, working, **kw):
+        evals = [figures(current.start, w) for w in working]
+        out = SimpleNamespace(gains=current.start, working_after=evals, certified_bound_m=None,
+                              certified_after=None, feasible=True)
+        bad = [k for k, es in enumerate(evals) if es[1].max_abs_u > ulim]
+        if bad:
+            raise Infeasible((f"max |u| (high-speed, plant {bad[0]})", 10.0, ulim, "V"), out)
+        return out
+
+    def fake_analyse(problem, unc, gains, r, runner, progress=None):
+        hot = gains.gamma_g > 150.0
+        rows = [[{"scenario": s.name, "status": "ok", "max_abs_error_m": 0.8e-3,
+                  "max_abs_u": (1.05 if hot and k == 1 else 0.9) * ulim}
+                 for k, s in enumerate(problem.scenarios)]]
+        S = constraint_scores(problem, rows)
+        return Analysis([Plant(corner, 7, "corner")], S.max(axis=1), rows, [0.0] * N,
+                        constraints=constraint_names(problem), by_constraint=S)
+
+    monkeypatch.setattr(outer, "Evaluator", FakeEvaluator)
+    monkeypatch.setattr(outer, "PlantRunner", lambda problem, unc: None)
+    monkeypatch.setattr(outer, "tune", fake_tune)
+    monkeypatch.setattr(outer, "analyse", fake_analyse)
+    monkeypatch.setattr(outer, "set_start", lambda w, g, ev: (g, StartReport(False, 1.0, [],
+                                                                             "as given")))
+    monkeypatch.setattr(outer, "validate", lambda *a, **k: None)
+    said = []
+    unc = Uncertainty(SPREADS, samples=8, rounds=3)
+    res = outer.robust_tune(pb, unc, report=lambda phase, msg: said.append(msg))
+    assert res.gains.gamma_g == 150.0 and res.gains.gamma_f2 == pytest.approx(5.0)
+    assert len(res.adaptation) == 1 and res.adaptation[0]["scale"] == 0.5
+    assert res.adaptation[0]["binding_constraint"] == "max |u| (high-speed, plant 1)"
+    assert [r["adaptation"] is not None for r in res.rounds] == [False, True]
+    assert res.rounds[0]["worst"]["binding"] == "max |u| (high-speed)"
+    assert res.rounds[1]["violators"] == 0
+    assert sum("adaptation gains x0.5" in m for m in said) == 1
+    # without adaptation gains to scale, the same |u| violator ends the request (exit 1)
+    pb0 = TuningProblem.create("rbfsmeso-adaptive", bound=1e-3, duration=0.1,
+                               start=AdaptiveGains(gamma_f2=0.0, gamma_g=0.0),
+                               require_certificate=False)
+    hot = AdaptiveGains(gamma_g=300.0)
+    monkeypatch.setattr(outer, "analyse", lambda problem, unc, gains, *a, **k: fake_analyse(
+        problem, unc, hot, *a))
+
+    def always_hot(current, method, working, **kw):
+        from dataclasses import replace as dc_replace
+
+        return fake_tune(dc_replace(current, start=hot) if len(working) > 1 else current,
+                         method, working)
+
+    monkeypatch.setattr(outer, "tune", always_hot)
+    with pytest.raises(outer.RobustInfeasible) as err:
+        outer.robust_tune(pb0, unc)
+    assert err.value.binding[0] == "max |u| (high-speed, plant 1)"
+    assert err.value.robust.adaptation == []
