@@ -363,19 +363,25 @@ def analyse(problem, unc: Uncertainty, gains, round_: int, runner: PlantRunner,
         worst_c.update(zip((c.z for c in cand), np.argmax(sc, axis=1)))
         return sc
 
+    def fresh(frontier, step, source):
+        """The points ``step(p)`` gives from each plant of ``frontier`` not looked at yet."""
+        out = []
+        for p in frontier:
+            for z in step(p):
+                q = Plant(tuple(z), p.noise_seed, source)
+                if q.z not in seen:
+                    seen.add(q.z)
+                    out.append(q)
+        return out
+
     # the corners are always run (also with refine = 0); the search from the worst few
     frontier = [plants[i] for i in np.argsort(-scores, kind="stable")[:unc.refine]]
     parent = dict(zip((p.z for p in plants), scores))
     worst_c = dict(zip((p.z for p in plants), np.argmax(S, axis=1)))
     for k in range(passes):
-        cand = list(corners) if k == 0 else []
-        for p in frontier:
-            # along the fit of the constraint that binds on this plant
-            for z in _moves(np.array(p.z), B[:, worst_c[p.z]], lim):
-                q = Plant(tuple(z), p.noise_seed, "refined")
-                if q.z not in seen:
-                    cand.append(q)
-                    seen.add(q.z)
+        # along the fit of the constraint that binds on each plant
+        cand = (list(corners) if k == 0 else []) + fresh(
+            frontier, lambda p: _moves(np.array(p.z), B[:, worst_c[p.z]], lim), "refined")
         if not cand:
             break
         base = max((parent[p.z] for p in frontier), default=0.0)
@@ -393,13 +399,7 @@ def analyse(problem, unc: Uncertainty, gains, round_: int, runner: PlantRunner,
                 if plants[i].source == "corner"][:unc.refine]
     base = 0.0
     for _ in range(passes if frontier else 0):
-        cand = []
-        for p in frontier:
-            for z in _flips(np.array(p.z), uniform):
-                q = Plant(tuple(z), p.noise_seed, "corner")
-                if q.z not in seen:
-                    cand.append(q)
-                    seen.add(q.z)
+        cand = fresh(frontier, lambda p: _flips(np.array(p.z), uniform), "corner")
         if not cand:
             break
         base = max(base, max(parent[p.z] for p in frontier))
