@@ -283,3 +283,31 @@ def test_robust_loop_scales_the_adaptation_when_the_lmi_tune_cannot_remove_a_u_v
         outer.robust_tune(pb0, unc)
     assert err.value.binding[0] == "max |u| (high-speed, plant 1)"
     assert err.value.robust.adaptation == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("plant_file", ["adaptive-0.85mm-worst-plant.toml",
+                                        "adaptive-1mm-10V-corner.toml"])
+def test_the_corners_that_break_the_old_adaptive_gains_pass_with_the_tuned_ones(plant_file):
+    """The real rig kernel (compiles the adaptive law): the 9.61 V and 10 V corners of
+    docs/tuning.md, high speed, with the 1e-3 x default adaptation gains and with the halved ones
+    the tune returns (docs/runs/issue13/adaptive-1mm-corners-gains.toml)."""
+    from pathlib import Path
+
+    from ehopt import Simulator, load_scenario
+    from ehopt.controllers.gainsfile import controller_and_gains
+    from ehopt.rig import load_params
+
+    root = Path(__file__).resolve().parent.parent
+    ps = load_params(root / "docs" / "runs" / "issue13" / plant_file)
+    sim = Simulator("rbfsmeso-adaptive", dt=1e-4, rig=ps.rig)
+    ulim = 0.95 * ps.plant.input_limit
+    got = {}
+    for name, gf in (("old", "studies/robust_adaptive_gains.toml"),
+                     ("new", "docs/runs/issue13/adaptive-1mm-corners-gains.toml")):
+        _, g = controller_and_gains("rbfsmeso-adaptive", str(root / gf))
+        r = sim.run(ps.plant, g, load_scenario("high-speed"), nominal=ps.nominal, rig=ps.rig)
+        assert r.status == "ok"
+        got[name] = (r.metrics["max_abs_u"], r.metrics["max_abs_error_m"])
+    assert got["old"][0] > ulim, got
+    assert got["new"][0] < ulim and got["new"][1] < 1e-3, got
