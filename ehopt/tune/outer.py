@@ -3,7 +3,11 @@
 :func:`robust_tune` is what ``ehopt tune --spread ...`` runs (docs/tuning.md, "Robust tuning").
 Each round is recorded (working-set size, worst plant found, its figures, the time of each
 phase); an infeasible request raises :class:`RobustInfeasible` with the binding constraint and
-the plant it binds on, which the command writes as a params file.
+the plant it binds on, which the command writes as a params file. For a law with adaptation
+gains (``rbfsmeso-adaptive``), a round whose tune is infeasible on a simulated constraint first
+tries the largest common factor of those gains that meets every constraint on the working set
+(:func:`ehopt.tune.adaptation.scale_adaptation`: the LMI models freeze the RBF weights, so no
+LMI step moves them) and tunes again from there (``robust.adaptation`` in ``tuning.json``).
 """
 
 from __future__ import annotations
