@@ -311,3 +311,29 @@ def test_the_corners_that_break_the_old_adaptive_gains_pass_with_the_tuned_ones(
         got[name] = (r.metrics["max_abs_u"], r.metrics["max_abs_error_m"])
     assert got["old"][0] > ulim, got
     assert got["new"][0] < ulim and got["new"][1] < 1e-3, got
+
+
+def test_adaptive_gains_study_reads_a_plant_file_as_its_box_point(tmp_path):
+    """studies/adaptive_gains.py --plant-file: the 9.61 V plant of docs/tuning.md is the box
+    corner with every parameter at its unfavourable end, with its own noise seed; a bad
+    --noise-seeds exits 2 before any work."""
+    import importlib.util
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    script = root / "studies" / "adaptive_gains.py"
+    spec = importlib.util.spec_from_file_location("adaptive_gains_study", script)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    z, seed = mod.corner_of_file(root / "docs" / "runs" / "issue13" /
+                                 "adaptive-0.85mm-worst-plant.toml", mod.spread_set())
+    assert seed == 1728633870
+    assert z == {"mass": -1.0, "viscous_damping": -1.0, "bulk_modulus": -1.0, "leakage": 1.0,
+                 "spool_gain": -1.0, "supply_pressure": -1.0, "friction_amplitude": -1.0,
+                 "valve_bandwidth": -1.0, "noise_position": -1.0, "noise_pressure": -1.0}
+    bad = subprocess.run([sys.executable, str(script), str(tmp_path / "bad"), "--noise-seeds",
+                          "1,x"], capture_output=True, text=True)
+    assert bad.returncode == 2 and "--noise-seeds" in bad.stderr
+    assert not (tmp_path / "bad").exists()
