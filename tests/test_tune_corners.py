@@ -263,6 +263,8 @@ def test_robust_loop_scales_the_adaptation_when_the_lmi_tune_cannot_remove_a_u_v
     assert [r["adaptation"] is not None for r in res.rounds] == [False, True]
     assert res.rounds[0]["worst"]["binding"] == "max |u| (high-speed)"
     assert res.rounds[1]["violators"] == 0
+    assert res.rounds[0]["violators_by_constraint"] == {"max |u| (high-speed)": 1}
+    assert res.rounds[0]["candidates_by_source"] == {"corner": 1}
     assert sum("adaptation gains x0.5" in m for m in said) == 1
     # without adaptation gains to scale, the same |u| violator ends the request (exit 1)
     pb0 = TuningProblem.create("rbfsmeso-adaptive", bound=1e-3, duration=0.1,

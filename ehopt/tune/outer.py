@@ -114,6 +114,12 @@ def _diverse(an, viol: list[int], labels: list, count: int) -> list[int]:
     return out or viol[:1]
 
 
+def _counts(items) -> dict:
+    from collections import Counter
+
+    return dict(Counter(items))
+
+
 def _row_summary(rows) -> dict:
     return {r["scenario"]: {"max_abs_error_m": r["max_abs_error_m"], "max_abs_u": r["max_abs_u"],
                             "status": r["status"]} for r in rows}
@@ -211,6 +217,8 @@ def robust_tune(problem: TuningProblem, unc: Uncertainty, method: str = "lmi", *
                                              for e in evs),
             "certified_bound_m": out.certified_bound_m,
             "candidates": len(an.plants), "violators": len(viol), "added": len(added),
+            "candidates_by_source": _counts(p.source for p in an.plants),
+            "violators_by_constraint": _counts(an.binding(i) for i in viol),
             "worst": {**worst, "binding": an.binding(w)},
             "sensitivity": dict(zip(unc.spreads.parameters, an.sensitivity)),
             "sensitivity_by_constraint": an.sensitivity_by_constraint,
