@@ -183,4 +183,9 @@ def test_readme_speed_table_accuracy_is_current(reference, pid_runs, bench):
                     sim.loop.initial_state(plant, bench.PID_GAINS, sc), method="LSODA",
                     t_eval=t, rtol=bench.RTOL, atol=bench.PID_ATOL)
     got = np.max(np.abs(sol.y[0] - y_ref)) * UM
-    assert _same_at_printed_precision(printed, got), (printed, got)
+    # LSODA's error at rtol 1e-8 depends on the machine's floating-point libraries (same numpy,
+    # scipy and casadi: 2.6e-3 um on 2026-12-16's host, 2.0e-3 on 2026-12-21's), unlike the
+    # compiled RK4 rows above; what the table claims from it is its size and the ratio to RK4.
+    assert 0.5 <= got / float(printed) <= 2.0, (printed, got)
+    rk4 = np.max(np.abs(pid_runs[("high-speed", 1e-4)]["y"] - y_ref)) * UM
+    assert got / rk4 >= 10.0, (got, rk4)
