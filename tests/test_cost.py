@@ -121,7 +121,10 @@ def test_tune_estimates_count_the_rounds_and_the_validation():
     robust = plan("--spread", "0.2", "--samples", "16", "--rounds", "2", "--validate", "100",
                   "--workers", "1")
     refine = 3  # Uncertainty's default
-    assert robust.runs == 2 * (cli.FINE_EVALUATIONS + 2 * (16 + refine) + (2 + 3) + 100)
+    # per round: 16 samples, 2 corners of each of 5 fits (|e1|, |u| per scenario; combined),
+    # 2 passes of 3 refined plants x 4 moves, 2 passes of 3 corners x 7 flips, 3 noise seeds
+    per_round = 16 + 10 + 2 * refine * 4 + 2 * refine * 7 + refine
+    assert robust.runs == 2 * (cli.FINE_EVALUATIONS + 2 * per_round + (2 + 3) + 100)
     assert robust.seconds > nominal.seconds
     assert plan("--spread", "0.2", "--validate", "2000", "--workers", "1").seconds > \
         plan("--spread", "0.2", "--validate", "1000", "--workers", "1").seconds

@@ -339,3 +339,14 @@ def test_adaptive_gains_study_reads_a_plant_file_as_its_box_point(tmp_path):
                           "1,x"], capture_output=True, text=True)
     assert bad.returncode == 2 and "--noise-seeds" in bad.stderr
     assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.parametrize("refine", [0, 1, 3])
+def test_the_cost_estimate_counts_every_plant_an_analysis_runs(problem, refine):
+    from ehopt.tune.robust import candidates_max
+
+    an, runner = _analysis(problem, refine=refine)
+    n_scen = len(problem.scenarios)
+    assert len(an.plants) <= candidates_max(an_unc := Uncertainty(SPREADS, samples=64, seed=3,
+                                                                   refine=refine), n_scen)
+    assert runner.runs + an_unc.samples == len(an.plants)

@@ -158,7 +158,8 @@ def estimate(problem, unc, *, force: bool = False):
     """Run time and memory of the tune (:func:`ehopt.runplan.plan_job`), before anything is built.
 
     Counted: :data:`FINE_EVALUATIONS` single fine-grid runs per scenario; for a robust tune also,
-    per scenario, every round's batched analysis (``samples`` plants plus ``refine`` refined ones),
+    per scenario, every round's batched analysis (at most :func:`ehopt.tune.robust.candidates_max`
+    plants: samples, corners, refined and flipped ones),
     the working set's single runs (one plant more each round) and the batched validation. Solver
     and certificate times are not counted, so the estimate is a lower bound.
 
@@ -178,7 +179,9 @@ def estimate(problem, unc, *, force: bool = False):
     runs_single = FINE_EVALUATIONS * n_scen
     runs_batch, workers, field, value = 0, 1, "--bound", problem.bound
     if unc is not None:
-        analysis = unc.rounds * (unc.samples + unc.refine) * n_scen
+        from .robust import candidates_max
+
+        analysis = unc.rounds * candidates_max(unc, n_scen) * n_scen
         validation = unc.validate * n_scen
         runs_single += sum(range(2, unc.rounds + 2)) * n_scen  # the working set grows by one
         runs_batch = analysis + validation

@@ -38,7 +38,8 @@ from ..robust.spreads import SpreadSet
 from ..sim.batch import BatchSimulator
 
 __all__ = ["Plant", "Uncertainty", "Analysis", "analyse", "analysis_seed", "validation_seed",
-           "score_rows", "constraint_scores", "constraint_names", "corner_set", "FAILED_SCORE"]
+           "score_rows", "constraint_scores", "constraint_names", "corner_set", "FAILED_SCORE",
+           "candidates_max"]
 
 FAILED_SCORE = 1e3
 """Normalised violation of a run that did not complete (pressure out of range, not finite)."""
@@ -315,6 +316,18 @@ def _flips(z: np.ndarray, uniform: np.ndarray) -> list[np.ndarray]:
         zj[j] = -zj[j]
         out.append(zj)
     return out
+
+
+def candidates_max(unc: Uncertainty, n_scenarios: int, passes: int = 2) -> int:
+    """Most plants one :func:`analyse` call runs (each on every scenario): the samples, two
+    corners per fit (one fit per constraint and the combined one), ``passes`` pattern-search
+    passes of ``refine`` plants with four moves each, ``passes`` passes of corner flips (one per
+    uniform parameter) from ``refine`` corners, and ``refine`` noise seeds at the worst plant.
+    The cost estimate of ``ehopt tune`` counts this many."""
+    n_uniform = sum(s.distribution == "uniform" for s in unc.spreads.spreads)
+    corners = 2 * (2 * n_scenarios + 1)
+    return (unc.samples + corners + passes * unc.refine * 4 + passes * unc.refine * n_uniform
+            + unc.refine)
 
 
 def analyse(problem, unc: Uncertainty, gains, round_: int, runner: PlantRunner,
