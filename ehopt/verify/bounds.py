@@ -10,6 +10,12 @@ A certified step-1 claim gives S:
   so ``S = sqrt(2 d / c)``;
 * ``decrease`` claims with ``V1 = s1^2/2`` decreasing outside ``{V1 <= level}``:
   ``S = sqrt(2 level)``.
+
+Both hold only for trajectories that stay in the box, where the certificate applies: so the
+interval ``|s1| <= m`` (``m`` the smaller of ``-lo`` and ``hi`` of the s1 box) must be invariant,
+which it is when ``S < m`` (then ``V1' < 0`` or ``V1' <= -c V1 + d < 0`` where ``|s1| = m``).
+Otherwise there is no bound (docs/verification.md, rule 17): a claim on ``|s1| <= 1e-9`` with a
+disturbance far above eta1 is true on its box, but s1 leaves it and settles near 0.14 m/s.
 """
 
 from __future__ import annotations
@@ -31,11 +37,16 @@ def s1_bound(result) -> float | None:
         if not (p.bound_rate > 0 and p.bound_offset >= 0):  # (a negative offset: no bound)
             return None
         v = 2 * p.bound_offset / p.bound_rate  # inf for a tiny rate, never an exception
-        return math.sqrt(v) if math.isfinite(v) else None
-    neigh = p.claim.table.get("neighbourhood", p.claim.table["lyapunov"]).replace(" ", "")
-    if neigh != lyap:
-        return None
-    return math.sqrt(2 * p.level)
+        s = math.sqrt(v) if math.isfinite(v) else None
+    else:
+        neigh = p.claim.table.get("neighbourhood", p.claim.table["lyapunov"]).replace(" ", "")
+        if neigh != lyap:
+            return None
+        s = math.sqrt(2 * p.level)
+    lo, hi = p.claim.states["s1"]
+    # the bound is about trajectories that stay in the box: |s1| <= min(-lo, hi) is invariant
+    # only if it holds the bound strictly inside (on its ends V1 then decreases)
+    return s if s is not None and s < min(-lo, hi) else None
 
 
 def e1_bound(result) -> float | None:

@@ -88,6 +88,15 @@ _MAX_DIGITS = 4300  # digits of a decimal literal (Python's own limit of int con
 _MAX_RATIONAL_BITS = 65536  # bits of the operands of an exact rational fold (else an interval)
 
 
+def _to_float(q) -> float:
+    """The double nearest an int or Fraction, +-inf beyond the double range: a value below
+    2**1024 still rounds to inf from MAX + ulp/2 on, where float() raises OverflowError."""
+    try:
+        return float(q)
+    except OverflowError:
+        return math.inf if q > 0 else -math.inf
+
+
 def _bits(q: Fraction) -> int:
     return q.numerator.bit_length() + q.denominator.bit_length()
 
@@ -158,7 +167,7 @@ def parse_expression(
         if not isinstance(v, _Const):
             return v
         if v.frac is not None:
-            f = float(v.frac) if abs(v.frac) < 2**1024 else math.inf
+            f = _to_float(v.frac)
             if math.isfinite(f) and Fraction(f) == v.frac:
                 # exactly a double. CasADi reassociates and folds products of constants in
                 # floating point ((x*c)*c becomes fl(c*c)*x), so for the sound level every
@@ -211,7 +220,7 @@ def parse_expression(
             and isinstance(node.value, (int, float))
             and not isinstance(node.value, bool)
         ):
-            value = float(node.value) if abs(node.value) < 2**1024 else math.inf
+            value = _to_float(node.value)
             if not math.isfinite(value):
                 fail("finite numbers")
             written = seg(node).replace("_", "")

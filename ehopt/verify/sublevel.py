@@ -58,7 +58,9 @@ def inside_box(problem, C: float, max_pieces: int = 20000) -> bool:
     if not faces_lo:  # every state fixed (and still): no face to reach, but nothing shown
         return False
     lo, hi = np.array(faces_lo).T, np.array(faces_hi).T
-    scale = np.where(problem.hi > problem.lo, problem.hi - problem.lo, 1.0)[:, None]
+    from .bnb import _midpoint, _width  # overflow-safe for boxes near the largest double
+
+    scale = np.where(problem.hi > problem.lo, _width(problem.lo, problem.hi), 1.0)[:, None]
     done = 0
     while lo.shape[1]:
         (v_lo,), _ = F([lo, p_lo], [hi, p_hi])
@@ -67,11 +69,11 @@ def inside_box(problem, C: float, max_pieces: int = 20000) -> bool:
         done += lo.shape[1]
         if not lo.shape[1]:
             return True
-        mid = 0.5 * (lo + hi)
+        mid = _midpoint(lo, hi)  # 0.5 (lo + hi) is inf near 1.7e308: pieces with lo > hi
         if done > max_pieces or (problem.in_region(mid)).any():
             return False
-        dim = np.argmax((hi - lo) / scale * (np.arange(len(scale)) < problem.n_states)[:, None],
-                        axis=0)
+        dim = np.argmax(_width(lo, hi) / scale
+                        * (np.arange(len(scale)) < problem.n_states)[:, None], axis=0)
         cols = np.arange(lo.shape[1])
         lo2, hi1 = lo.copy(), hi.copy()
         hi1[dim, cols] = mid[dim, cols]
