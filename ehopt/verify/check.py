@@ -307,15 +307,16 @@ def _verify(claim, level, max_boxes, max_seconds, samples, progress, problem, st
             f"{problem.statement} holds for the reduced system on every box, but its reduction "
             f"of {', '.join(_evidence_only(problem))} to the controller's expressions is not "
             "proven (only checked at sampled points), so no certificate")
-    elif out.status == "certified" and out.proven == 0 and problem.region is None:
-        # every box lies in the neighbourhood: "V' < 0 wherever it is > level" holds of an empty
-        # set (V = -x^2 for x' = x), which says nothing about V' and is no certificate (rule 17;
-        # a region's vacuity is --maximize-region's region_vacuous)
+    elif out.status == "certified" and out.proven == 0:
+        # every box lies in the neighbourhood (or outside the region): "V' < 0 wherever it is
+        # > level" holds of an empty set (V = -x^2 for x' = x), which says nothing about V' and
+        # is no certificate (rule 17); a region flag would call x' = x's region attractive
         t = problem.claim.table
         neigh = t.get("neighbourhood", t["lyapunov"])
-        result = undecided(f"vacuous: every box lies inside {{{neigh} <= {problem.level!r}}} "
-                           f"({out.excluded} excluded, none proven), so nothing about V' was "
-                           "shown")
+        where = " or outside the region" if problem.region is not None else ""
+        result = undecided(f"vacuous: every box lies inside {{{neigh} <= {problem.level!r}}}"
+                           f"{where} ({out.excluded} excluded, none proven), so nothing about "
+                           "V' was shown")
     elif out.status == "certified":
         if problem.region is not None:
             stats["region_inside_box"] = inside_box(problem, problem.region)

@@ -133,6 +133,12 @@ def validate(data) -> tuple[dict, dict]:
             raise InputError(f"claim.{key}", table[key], "a string")
     if "name" in table and not table["name"].strip():
         raise InputError("claim.name", table["name"], "a non-empty string")
+    if "name" in table and (table["name"].startswith(".") or not table["name"].isprintable()
+                            or any(c in table["name"] for c in "/\\:")):
+        # ehopt report writes certificates/NAME.cert.json: "../../proofs/x" would put a
+        # certificate of this claim beside another claim (rule 17)
+        raise InputError("claim.name", table["name"], "a file name (no /, \\ or :, not "
+                         "starting with '.', printable)")
     if "lyapunov" not in table:
         raise InputError("claim.lyapunov", None, "an expression for V")
     for key in ("rate", "offset"):
@@ -145,6 +151,13 @@ def validate(data) -> tuple[dict, dict]:
         region = finite_number("claim.region", table["region"], "a finite number > 0 (V <= C)")
         if region <= 0:
             raise InputError("claim.region", table["region"], "a finite number > 0 (V <= C)")
+        same = table.get("neighbourhood", table["lyapunov"]) == table["lyapunov"]
+        if cond == "decrease" and same and region <= level:
+            # {level < V <= C} is empty: the claim says nothing, and V may grow inside the
+            # neighbourhood past C to the box's faces (x' = x with level 0.5 and C = 0.25 had
+            # region_inside_box true; rule 17)
+            raise InputError("claim.region", table["region"], f"a number above the level "
+                             f"({level!r}) when the neighbourhood is V itself")
     if "expect_region_inside_box" in table:
         if "region" not in table:
             raise InputError("claim.expect_region_inside_box", table["expect_region_inside_box"],
