@@ -378,7 +378,8 @@ def _split(g_lo, g_hi, lo, hi, scale, width0, continuous):
     split instead."""
     width = _width(lo, hi)
     g = np.maximum(np.abs(g_lo), np.abs(g_hi))
-    smear = np.where(width > 0, width * np.where(np.isfinite(g), g, np.inf), -1.0)
+    with np.errstate(invalid="ignore"):  # 0 * inf on fixed dimensions, not chosen below
+        smear = np.where(width > 0, width * np.where(np.isfinite(g), g, np.inf), -1.0)
     rel = np.where(width0[:, None] > 0, width / scale[:, None], 0.0)
     # fall back to the widest relative dimension where the smear says nothing useful
     bad = ~np.isfinite(smear).all(axis=0) | (smear.max(axis=0) <= 0) | ~continuous
