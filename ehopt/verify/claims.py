@@ -207,8 +207,11 @@ class Problem:
             Vdot = ca.mtimes(ca.jacobian(V, system.x), system.f)
         if not strict:
             rate, offset = col.nearest(rate_raw), col.nearest(offset_raw)
-            for what, e in (("claim.rate", rate), ("claim.offset", offset)):
-                if ca.depends_on(e, ca.vertcat(system.x, system.w)):
+            for what, e, raw in (("claim.rate", rate, rate_raw),
+                                 ("claim.offset", offset, offset_raw)):
+                # the exact form too: "1 + 1e-400*x" is 1 once 1e-400 is its nearest double
+                xw = ca.vertcat(system.x, system.w)
+                if ca.depends_on(e, xw) or ca.depends_on(raw, xw):
                     raise InputError(
                         what,
                         t.get(what.split(".")[1]),
@@ -300,7 +303,8 @@ class Problem:
         hi = np.array(
             [claim.states[s][1] for s in keep] + [claim.inputs[s][1] for s in system.inputs]
         )
-        _check_built(t, system, V, neighbourhood, bound_rate, bound_offset)
+        _check_built(t, system, V, neighbourhood, bound_rate, bound_offset,
+                     exact=(V_raw, neigh_raw))
         region = float(t["region"]) if "region" in t else None
         region_fn = ca.Function("region", [z], [V]) if region is not None else None
         if region is not None:
@@ -439,7 +443,8 @@ def _number_or_expression(value, names: dict, field: str) -> ca.SX:
     return parse_expression(value, names, field=field)
 
 
-def _check_built(t: dict, system: System, V, neighbourhood, rate, offset) -> None:
+def _check_built(t: dict, system: System, V, neighbourhood, rate, offset,
+                 exact=(None, None)) -> None:
     """What needs the built expressions (docs/verification.md, "Input rules").
 
     V' = grad_x(V) f is the time derivative only if V depends on the states alone (an input's
@@ -447,20 +452,23 @@ def _check_built(t: dict, system: System, V, neighbourhood, rate, offset) -> Non
     inputs and excludes boxes by the neighbourhood, both sound only for a neighbourhood of the
     states alone; a bound's rate and offset must be finite numbers.
     """
-    _states_only("claim.lyapunov", t["lyapunov"], V, system)
+    _states_only("claim.lyapunov", t["lyapunov"], V, system, exact[0])
     if t.get("condition", "decrease") == "decrease":
         _states_only("claim.neighbourhood", t.get("neighbourhood", t["lyapunov"]), neighbourhood,
-                     system)
+                     system, exact[1])
     else:
         for key, value in (("rate", rate), ("offset", offset)):
             if not math.isfinite(value):
                 raise InputError(f"claim.{key}", t.get(key), f"a finite value (it is {value})")
 
 
-def _states_only(field: str, text: str, expr: ca.SX, system: System) -> None:
-    """Refuse an expression that depends on an input, or on no state."""
+def _states_only(field: str, text: str, expr: ca.SX, system: System, exact=None) -> None:
+    """Refuse an expression that depends on an input, or on no state. ``exact`` is the same
+    expression as parsed (constants as symbols): ``x^2 + 1e-400*d`` depends on d, though its
+    float form x^2 + 0*d does not (rule 17)."""
+    forms = [expr] if exact is None else [expr, exact]
     used = [system.inputs[i] for i in range(system.w.numel())
-            if ca.depends_on(expr, system.w[i])]
+            if any(ca.depends_on(e, system.w[i]) for e in forms)]
     if used:
         raise InputError(field, text, f"an expression of the states only (it depends on the "
                          f"input{'s' if len(used) > 1 else ''} {', '.join(used)})")
