@@ -9,6 +9,8 @@ from pathlib import Path
 
 import casadi as ca
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ehopt import InputError
 from ehopt.cli import main
@@ -79,3 +81,30 @@ def test_bad_files_give_one_line_errors(tmp_path, capsys):
         claim_from_dict(data)
     data["claim"]["name"] = "tune-step1-low-speed"  # the names ehopt tune gives stay valid
     assert claim_from_dict(data).name == "tune-step1-low-speed"
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(-1200, 1100), st.integers(1, 2**80))
+def test_directed_float_encloses_every_exponent(e, m):
+    """Rule 18: mpmath's to_float(rnd="f"/"c") rounds to nearest below the normal range (1e-400
+    gave [0, 0]); directed_float is below / above the exact value everywhere, one double apart
+    at most (or the largest double and inf beyond it)."""
+    import math
+
+    import mpmath
+
+    from ehopt.verify.constants import directed_float
+
+    with mpmath.workprec(256):
+        x = mpmath.mpf(m) * mpmath.mpf(2) ** e
+        lo, hi = directed_float(x._mpf_, False), directed_float(x._mpf_, True)
+        assert mpmath.mpf(lo) <= x <= mpmath.mpf(hi)
+        assert hi == lo or math.nextafter(lo, math.inf) == hi
+
+
+def test_underflowing_constant_is_not_zero():
+    """1e-400 is enclosed by [0, 5e-324], not the point 0 (adv-underflow-constant was certified)."""
+    with collecting() as col:
+        parse_expression("x + 1e-400", {"x": ca.SX.sym("x")})
+    (c,) = col.constants
+    assert c.lo == 0.0 and c.hi == 5e-324

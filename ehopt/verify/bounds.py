@@ -34,15 +34,20 @@ def s1_bound(result) -> float | None:
     if lyap not in ("0.5*s1^2", "s1^2/2", "0.5*s1**2"):
         return None
     if p.bound_rate is not None:
-        if not (p.bound_rate > 0 and p.bound_offset >= 0):  # (a negative offset: no bound)
+        if p.bound_enclosure is None:
             return None
-        v = 2 * p.bound_offset / p.bound_rate  # inf for a tiny rate, never an exception
-        s = math.sqrt(v) if math.isfinite(v) else None
+        # the exact rate's lower and offset's upper bound, each step rounded up (an offset of
+        # 1e-400 is the double 0, and nearest rounding may land below the exact bound)
+        c, d = p.bound_enclosure
+        if not (c > 0 and d >= 0):  # (a negative offset: no bound)
+            return None
+        v = _up(2 * d / c)  # inf for a tiny rate, never an exception
+        s = _up(math.sqrt(v)) if math.isfinite(v) else None
     else:
         neigh = p.claim.table.get("neighbourhood", p.claim.table["lyapunov"]).replace(" ", "")
         if neigh != lyap:
             return None
-        s = math.sqrt(2 * p.level)
+        s = _up(math.sqrt(2 * p.level))
     lo, hi = p.claim.states["s1"]
     # the bound is about trajectories that stay in the box: |s1| <= min(-lo, hi) is invariant
     # only if it holds the bound strictly inside (on its ends V1 then decreases)
@@ -55,4 +60,9 @@ def e1_bound(result) -> float | None:
     if s is None:
         return None
     names = result.problem.system.names
-    return s / (names["c_e1"] + names["k1"])
+    return _up(s / math.nextafter(names["c_e1"] + names["k1"], 0.0))
+
+
+def _up(v: float) -> float:
+    """A double above the exact result of one correctly rounded operation that gave v."""
+    return math.nextafter(v, math.inf)

@@ -151,6 +151,7 @@ class Problem:
     sound: SoundForm | None = None
     region: float | None = None
     region_fn: ca.Function | None = None
+    bound_enclosure: tuple | None = None  # (rate's lower, offset's upper bound), exact values
 
     def with_region(self, region: float | None) -> Problem:
         """The same problem on the domain ``{V <= region}`` (intersected with the box)."""
@@ -219,6 +220,7 @@ class Problem:
                     )
             condition = Vdot + rate * V - offset
             bound_rate, bound_offset = float(ca.evalf(rate)), float(ca.evalf(offset))
+            bound_enclosure = _constant_enclosure(col, rate_raw, offset_raw)
             neighbourhood = ca.SX(1.0)
             level = 0.0
             # the statement is what a reader takes away: numbers in it are the doubles checked
@@ -231,7 +233,7 @@ class Problem:
             neighbourhood = col.nearest(neigh_raw)
             level = float(t.get("level", 0.0))
             condition = Vdot
-            bound_rate = bound_offset = None
+            bound_rate = bound_offset = bound_enclosure = None
             statement = f"V' < 0 on the box wherever {text} > {level!r}"
 
         eliminated = {}
@@ -341,6 +343,7 @@ class Problem:
             sound=sound,
             bound_rate=bound_rate,
             bound_offset=bound_offset,
+            bound_enclosure=bound_enclosure,
             region=region,
             region_fn=region_fn,
         )
@@ -401,8 +404,7 @@ class Problem:
 
     def region_upper(self, z: np.ndarray) -> float:
         """An upper bound of the exact V at the point z (inf where it is not known)."""
-        from mpmath.libmp import to_float
-
+        from .constants import directed_float
         from .exact import ExactFunction
         from .expr import EXACT_PREC
 
@@ -415,7 +417,7 @@ class Problem:
         x, w = self.split_point(np.asarray(z, dtype=float))
         consts = [c.interval(EXACT_PREC) for c in sound.constants]
         v = _EXACT_V[key][1](list(x), list(w), consts)[0][0]
-        return float("inf") if v is None else float(to_float(v._mpi_[1], rnd="c"))
+        return float("inf") if v is None else directed_float(v._mpi_[1], True)
 
     def split_point(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Full state (eliminated states at 0) and inputs of a point z."""
@@ -441,6 +443,22 @@ def _number_or_expression(value, names: dict, field: str) -> ca.SX:
             raise InputError(field, value, "a finite number or an expression")
         return parse_expression("_number", {**names, "_number": float(value)}, field=field)
     return parse_expression(value, names, field=field)
+
+
+def _constant_enclosure(col, rate: ca.SX, offset: ca.SX) -> tuple | None:
+    """(lower bound of the rate, upper bound of the offset) in exact arithmetic: their nearest
+    doubles may lie on the wrong side (an offset of 1e-400 is the double 0, which made the
+    ultimate bound of V 0), so bounds drawn from a certificate use these (rule 17)."""
+    from .interval import IntervalFunction
+
+    p = col.symbols
+    fn = ca.Function("rate_offset", [p], [rate, offset])
+    if fn.has_free():  # (depends on a state: refused after this)
+        return None
+    lo = np.array([c.lo for c in col.constants], dtype=float)
+    hi = np.array([c.hi for c in col.constants], dtype=float)
+    (r_lo, _), (_, o_hi) = IntervalFunction(fn)([lo], [hi])
+    return float(r_lo[0, 0]), float(o_hi[0, 0])
 
 
 def _check_built(t: dict, system: System, V, neighbourhood, rate, offset,

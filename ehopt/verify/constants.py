@@ -9,6 +9,7 @@ with its exact value, and every domain condition of the expression as written a
 from __future__ import annotations
 
 import contextvars
+import math
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from fractions import Fraction
@@ -128,11 +129,30 @@ class _Const:
             return self.ev()
 
 
-def _outward(enc) -> tuple[float, float]:
-    """Outward rounded double bounds of an mpmath interval."""
+def directed_float(raw, up: bool) -> float:
+    """The double just below (``up=False``) or above an mpmath value (a raw ``_mpf_`` tuple).
+
+    mpmath's ``to_float(x, rnd="f"/"c")`` rounds in the given direction only in the normal
+    range: below it the result is the nearest subnormal or 0 whatever ``rnd`` says (1e-400 gave
+    [0, 0], 1e-320 the subnormal below it for both ends), and just above the largest double it
+    is inf for ``"f"`` too. So the nearest double is corrected by exact comparison (rule 18).
+    """
     from mpmath.libmp import to_float
 
-    return to_float(enc._mpi_[0], rnd="f"), to_float(enc._mpi_[1], rnd="c")
+    exact = mpmath.mp.make_mpf(raw)
+    d = to_float(raw, rnd="n")
+    if up:
+        while mpmath.mpf(d) < exact:
+            d = math.nextafter(d, math.inf)
+    else:
+        while mpmath.mpf(d) > exact:
+            d = math.nextafter(d, -math.inf)
+    return d
+
+
+def _outward(enc) -> tuple[float, float]:
+    """Outward rounded double bounds of an mpmath interval."""
+    return directed_float(enc._mpi_[0], False), directed_float(enc._mpi_[1], True)
 
 
 def _sign_of(c: _Const, field_: str, text: str) -> int:

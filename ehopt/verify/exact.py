@@ -447,9 +447,9 @@ class Confirmation:
 def _bounds(x):
     if x is None:
         return None
-    from mpmath.libmp import to_float
+    from .constants import directed_float
 
-    return (to_float(x._mpi_[0], rnd="f"), to_float(x._mpi_[1], rnd="c"))
+    return (directed_float(x._mpi_[0], False), directed_float(x._mpi_[1], True))
 
 
 def confirm(sound, x: np.ndarray, w: np.ndarray, *, strict: bool, level: float,
