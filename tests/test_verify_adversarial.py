@@ -108,3 +108,30 @@ def test_underflowing_constant_is_not_zero():
         parse_expression("x + 1e-400", {"x": ca.SX.sym("x")})
     (c,) = col.constants
     assert c.lo == 0.0 and c.hi == 5e-324
+
+
+def test_flush_to_zero_mode_certifies_nothing(tmp_path):
+    """Rule 18: a shared library built with -ffast-math turns on flush-to-zero and
+    denormals-are-zero for the whole process when it is loaded; adv-flush-to-zero was then
+    certified. In a subprocess (the mode would stay on in this one): undecided, saying why."""
+    import shutil
+    import subprocess
+    import sys
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler to build a -ffast-math library")
+    (tmp_path / "fm.c").write_text("double twice(double x) { return 2.0 * x; }\n")
+    lib = tmp_path / "fm.so"
+    subprocess.run([cc, "-O2", "-ffast-math", "-shared", "-fPIC", str(tmp_path / "fm.c"), "-o",
+                    str(lib)], check=True, capture_output=True)
+    claim = HERE / "claims" / "false" / "adv-flush-to-zero.toml"
+    code = ("import ctypes, numpy as np\n"
+            f"ctypes.CDLL({str(lib)!r})\n"
+            "assert not (np.array([5e-324]) > 0)[0], 'the library did not set FTZ/DAZ'\n"
+            "from ehopt.verify.check import verify_claim\n"
+            f"r = verify_claim({str(claim)!r}, 'sound')\n"
+            "print(r.status, r.message)\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.startswith("undecided") and "flushes subnormals" in out, out

@@ -196,6 +196,9 @@ def branch_and_bound(
         out.wall_s = time.perf_counter() - start
         return out
 
+    unsafe = floating_point_environment()
+    if unsafe:  # every rounding bound below assumes IEEE round-to-nearest, gradual underflow
+        return finish("undecided", unsafe)
     while queue_lo:
         # last in, first out: depth first keeps the queue short and finds corners early
         lo, hi, depth = queue_lo.pop(), queue_hi.pop(), queue_depth.pop()
@@ -286,7 +289,31 @@ def branch_and_bound(
     if stuck_lo:
         k = sum(b.shape[1] for b in stuck_lo)
         return finish("undecided", f"{k} boxes too small to split further in floating point")
+    unsafe = floating_point_environment()  # (a library loaded meanwhile may have changed it)
+    if unsafe:
+        return finish("undecided", unsafe)
     return finish("certified", "every box proven or excluded")
+
+
+def floating_point_environment() -> str | None:
+    """Why the process's floating-point mode is not the one the outward rounding assumes
+    (IEEE 754 round-to-nearest with subnormals), or None.
+
+    The mode is per thread and any shared library may change it: one linked with -ffast-math
+    sets flush-to-zero and denormals-are-zero when it is loaded (ctypes, a Python extension),
+    after which ``_up(0) = 0 + tiny`` is 0 and a false bound claim was certified
+    (docs/verification.md, rule 18).
+    """
+    one, tiny = np.array([1.0]), np.array([2.0**-1074])
+    with np.errstate(all="ignore"):
+        if not (tiny > 0.0)[0] or not ((np.array([2.0**-1022]) / 4.0) > 0.0)[0]:
+            return ("the floating-point mode flushes subnormals to zero (a library built with "
+                    "-ffast-math is loaded?): no interval bound can be trusted")
+        h = 2.0**-53 + 2.0**-105  # just above half an ulp of 1
+        if not ((one + 2.0**-53)[0] == 1.0 and (one + h)[0] > 1.0 and (-one - h)[0] < -1.0):
+            return ("the floating-point rounding mode is not round-to-nearest: no interval "
+                    "bound can be trusted")
+    return None
 
 
 def _jump_function(sound):
