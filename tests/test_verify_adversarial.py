@@ -49,6 +49,8 @@ def test_e1_bound_only_from_an_invariant_box():
     res = verify_claim(HERE / "claims" / "true" / "adv-step1-tiny-box.toml", "sound")
     assert res.status == "certified"
     assert s1_bound(res) is None and e1_bound(res) is None
+    res = verify_claim(HERE / "claims" / "true" / "adv-step1-region-small.toml", "sound")
+    assert res.status == "certified" and e1_bound(res) is None  # the same on a small region
     paper = verify_claim(HERE.parent / "proofs" / "step1-paper-eq25.toml", "sound")
     assert paper.status == "certified" and 0 < s1_bound(paper) < 1
 

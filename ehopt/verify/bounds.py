@@ -12,8 +12,9 @@ A certified step-1 claim gives S:
   ``S = sqrt(2 level)``.
 
 Both hold only for trajectories that stay in the box, where the certificate applies: so the
-interval ``|s1| <= m`` (``m`` the smaller of ``-lo`` and ``hi`` of the s1 box) must be invariant,
-which it is when ``S < m`` (then ``V1' < 0`` or ``V1' <= -c V1 + d < 0`` where ``|s1| = m``).
+interval ``|s1| <= m`` (``m`` the smaller of ``-lo`` and ``hi`` of the s1 box, and of ``sqrt(2 C)``
+with a region ``V1 <= C``) must be invariant, which it is when ``S < m`` (then ``V1' < 0`` or
+``V1' <= -c V1 + d < 0`` where ``|s1| = m``).
 Otherwise there is no bound (docs/verification.md, rule 17): a claim on ``|s1| <= 1e-9`` with a
 disturbance far above eta1 is true on its box, but s1 leaves it and settles near 0.14 m/s.
 """
@@ -50,8 +51,12 @@ def s1_bound(result) -> float | None:
         s = _up(math.sqrt(2 * p.level))
     lo, hi = p.claim.states["s1"]
     # the bound is about trajectories that stay in the box: |s1| <= min(-lo, hi) is invariant
-    # only if it holds the bound strictly inside (on its ends V1 then decreases)
-    return s if s is not None and s < min(-lo, hi) else None
+    # only if it holds the bound strictly inside (on its ends V1 then decreases); with a
+    # region {V1 <= C} the certificate covers |s1| <= sqrt(2 C) only
+    m = min(-lo, hi)
+    if p.region is not None:
+        m = min(m, math.nextafter(math.sqrt(2 * p.region), 0.0))
+    return s if s is not None and s < m else None
 
 
 def e1_bound(result) -> float | None:
