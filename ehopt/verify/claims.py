@@ -151,6 +151,7 @@ class Problem:
     sound: SoundForm | None = None
     region: float | None = None
     region_fn: ca.Function | None = None
+    bound_enclosure: tuple | None = None  # (rate's lower, offset's upper bound), exact values
 
     def with_region(self, region: float | None) -> Problem:
         """The same problem on the domain ``{V <= region}`` (intersected with the box)."""
@@ -207,8 +208,11 @@ class Problem:
             Vdot = ca.mtimes(ca.jacobian(V, system.x), system.f)
         if not strict:
             rate, offset = col.nearest(rate_raw), col.nearest(offset_raw)
-            for what, e in (("claim.rate", rate), ("claim.offset", offset)):
-                if ca.depends_on(e, ca.vertcat(system.x, system.w)):
+            for what, e, raw in (("claim.rate", rate, rate_raw),
+                                 ("claim.offset", offset, offset_raw)):
+                # the exact form too: "1 + 1e-400*x" is 1 once 1e-400 is its nearest double
+                xw = ca.vertcat(system.x, system.w)
+                if ca.depends_on(e, xw) or ca.depends_on(raw, xw):
                     raise InputError(
                         what,
                         t.get(what.split(".")[1]),
@@ -216,6 +220,7 @@ class Problem:
                     )
             condition = Vdot + rate * V - offset
             bound_rate, bound_offset = float(ca.evalf(rate)), float(ca.evalf(offset))
+            bound_enclosure = _constant_enclosure(col, rate_raw, offset_raw)
             neighbourhood = ca.SX(1.0)
             level = 0.0
             # the statement is what a reader takes away: numbers in it are the doubles checked
@@ -228,7 +233,7 @@ class Problem:
             neighbourhood = col.nearest(neigh_raw)
             level = float(t.get("level", 0.0))
             condition = Vdot
-            bound_rate = bound_offset = None
+            bound_rate = bound_offset = bound_enclosure = None
             statement = f"V' < 0 on the box wherever {text} > {level!r}"
 
         eliminated = {}
@@ -300,7 +305,8 @@ class Problem:
         hi = np.array(
             [claim.states[s][1] for s in keep] + [claim.inputs[s][1] for s in system.inputs]
         )
-        _check_built(t, system, V, neighbourhood, bound_rate, bound_offset)
+        _check_built(t, system, V, neighbourhood, bound_rate, bound_offset,
+                     exact=(V_raw, neigh_raw))
         region = float(t["region"]) if "region" in t else None
         region_fn = ca.Function("region", [z], [V]) if region is not None else None
         if region is not None:
@@ -337,6 +343,7 @@ class Problem:
             sound=sound,
             bound_rate=bound_rate,
             bound_offset=bound_offset,
+            bound_enclosure=bound_enclosure,
             region=region,
             region_fn=region_fn,
         )
@@ -397,8 +404,7 @@ class Problem:
 
     def region_upper(self, z: np.ndarray) -> float:
         """An upper bound of the exact V at the point z (inf where it is not known)."""
-        from mpmath.libmp import to_float
-
+        from .constants import directed_float
         from .exact import ExactFunction
         from .expr import EXACT_PREC
 
@@ -411,7 +417,7 @@ class Problem:
         x, w = self.split_point(np.asarray(z, dtype=float))
         consts = [c.interval(EXACT_PREC) for c in sound.constants]
         v = _EXACT_V[key][1](list(x), list(w), consts)[0][0]
-        return float("inf") if v is None else float(to_float(v._mpi_[1], rnd="c"))
+        return float("inf") if v is None else directed_float(v._mpi_[1], True)
 
     def split_point(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Full state (eliminated states at 0) and inputs of a point z."""
@@ -439,7 +445,24 @@ def _number_or_expression(value, names: dict, field: str) -> ca.SX:
     return parse_expression(value, names, field=field)
 
 
-def _check_built(t: dict, system: System, V, neighbourhood, rate, offset) -> None:
+def _constant_enclosure(col, rate: ca.SX, offset: ca.SX) -> tuple | None:
+    """(lower bound of the rate, upper bound of the offset) in exact arithmetic: their nearest
+    doubles may lie on the wrong side (an offset of 1e-400 is the double 0, which made the
+    ultimate bound of V 0), so bounds drawn from a certificate use these (rule 17)."""
+    from .interval import IntervalFunction
+
+    p = col.symbols
+    fn = ca.Function("rate_offset", [p], [rate, offset])
+    if fn.has_free():  # (depends on a state: refused after this)
+        return None
+    lo = np.array([c.lo for c in col.constants], dtype=float)
+    hi = np.array([c.hi for c in col.constants], dtype=float)
+    (r_lo, _), (_, o_hi) = IntervalFunction(fn)([lo], [hi])
+    return float(r_lo[0, 0]), float(o_hi[0, 0])
+
+
+def _check_built(t: dict, system: System, V, neighbourhood, rate, offset,
+                 exact=(None, None)) -> None:
     """What needs the built expressions (docs/verification.md, "Input rules").
 
     V' = grad_x(V) f is the time derivative only if V depends on the states alone (an input's
@@ -447,20 +470,23 @@ def _check_built(t: dict, system: System, V, neighbourhood, rate, offset) -> Non
     inputs and excludes boxes by the neighbourhood, both sound only for a neighbourhood of the
     states alone; a bound's rate and offset must be finite numbers.
     """
-    _states_only("claim.lyapunov", t["lyapunov"], V, system)
+    _states_only("claim.lyapunov", t["lyapunov"], V, system, exact[0])
     if t.get("condition", "decrease") == "decrease":
         _states_only("claim.neighbourhood", t.get("neighbourhood", t["lyapunov"]), neighbourhood,
-                     system)
+                     system, exact[1])
     else:
         for key, value in (("rate", rate), ("offset", offset)):
             if not math.isfinite(value):
                 raise InputError(f"claim.{key}", t.get(key), f"a finite value (it is {value})")
 
 
-def _states_only(field: str, text: str, expr: ca.SX, system: System) -> None:
-    """Refuse an expression that depends on an input, or on no state."""
+def _states_only(field: str, text: str, expr: ca.SX, system: System, exact=None) -> None:
+    """Refuse an expression that depends on an input, or on no state. ``exact`` is the same
+    expression as parsed (constants as symbols): ``x^2 + 1e-400*d`` depends on d, though its
+    float form x^2 + 0*d does not (rule 17)."""
+    forms = [expr] if exact is None else [expr, exact]
     used = [system.inputs[i] for i in range(system.w.numel())
-            if ca.depends_on(expr, system.w[i])]
+            if any(ca.depends_on(e, system.w[i]) for e in forms)]
     if used:
         raise InputError(field, text, f"an expression of the states only (it depends on the "
                          f"input{'s' if len(used) > 1 else ''} {', '.join(used)})")
