@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from ehopt import InputError
 from ehopt.cli import main
-from ehopt.verify.check import SCHEMA, certificate_path, verify_claim
+from ehopt.verify.check import SCHEMA, certificate_path, confirm_violation, verify_claim
 from ehopt.verify.claims import claim_from_dict, load_claim
 from ehopt.verify.expr import parse_expression
 
@@ -156,7 +156,34 @@ def test_project_claims_end_as_expected():
         committed = json.loads(certificate_path(path).read_text())
         fresh = json.loads(json.dumps(res.certificate()))
         committed.pop("versions"), fresh.pop("versions")  # library upgrades are not the code's
+        if res.status == "refuted":
+            _same_refutation(res, committed, fresh, path.name)
         assert fresh == committed, f"{path.name}: run `ehopt verify proofs/` and commit"
+
+
+def _same_refutation(res, committed: dict, fresh: dict, name: str) -> None:
+    """A refutation's counterexample is one violating point of many: which one the search
+    ranks first can depend on the last bits of the host's libm (two hosts, same numpy, scipy and
+    casadi, chose different points for step2-printed-signs). So the committed point must be
+    confirmed in exact arithmetic by this code; the rest of the certificate must be identical."""
+    from ehopt.verify.exact import confirm
+
+    point, problem = committed["counterexample"]["point"], res.problem
+    z = np.array([point[k] for k in problem.names])
+    assert np.all(z >= problem.lo) and np.all(z <= problem.hi), name
+    # the full state (eliminated states included, at the committed values) and the inputs
+    x = np.array([point[k] for k in problem.system.states])
+    w = np.array([point[k] for k in problem.system.inputs])
+    assert confirm(problem.sound, x, w, strict=problem.strict, level=problem.level).confirmed, \
+        f"{name}: the committed counterexample is not confirmed in exact arithmetic"
+    if not problem.eliminated.get("failed"):
+        assert confirm_violation(problem, z), name
+    for cert in (committed, fresh):
+        for key in ("message", "counterexample"):
+            cert.pop(key)
+        elim = cert.get("system", {}).get("eliminated") or {}
+        for key in ("counterexample", "counterexample_values"):
+            elim.pop(key, None)
 
 
 def test_claim_a_certifies_quickly():

@@ -316,7 +316,9 @@ def _search_counterexample(system, sound, condition, neighbourhood, xt, idx, res
             c, nb = (float(np.asarray(v).ravel()[0]) for v in fz(z, wv)[:2])
             if nb > level and ((c >= 0) if strict else (c > 0)):
                 cands.append((c, z, wv))
-    cands.sort(key=lambda t: -t[0])
+    # the largest conditions first, at 3 significant digits, then in Sobol order: near-ties
+    # differ in the last bits of the host's libm, which must not choose the certificate's point
+    cands.sort(key=lambda t: -float(f"{t[0]:.3g}"))
     rest_states = [s for s in system.states if system.states.index(s) not in idx]
     for _, z, wv in cands[:tries]:
         x = np.zeros(len(system.states))
