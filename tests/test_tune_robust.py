@@ -192,6 +192,31 @@ def test_robust_cli_end_to_end_short(tmp_path, capsys):
         assert data["worst_plant"]["command"].startswith("ehopt simulate")
 
 
+def test_infeasible_worst_plant_command_reproduces_the_binding_figure(tmp_path, capsys):
+    """Exit 1: the re-run command written for the worst plant (params file and the gains it was
+    judged with) gives the binding constraint's figure; without the gains file, ``simulate``
+    would run the controller's defaults, which limit-cycle on the rig."""
+    import shlex
+
+    out = tmp_path / "t"
+    start = Path(__file__).resolve().parents[1] / "studies" / "rig_start_gains.toml"
+    # 0.15 mm: the nominal plant passes at 0.3 s (0.098 mm), the analysis finds violators
+    code = main(["tune", "--params", "rig", "--bound", "1.5e-4", "--no-certificate",
+                 "--gains", str(start), "--objective", "error", "--spread", "0.2",
+                 "--samples", "8", "--rounds", "1", "--validate", "8", "--scenario",
+                 "high-speed", "--out", str(out), "--json", *SHORT])
+    data = json.loads(capsys.readouterr().out)
+    assert code == 1 and not (out / "gains.toml").exists()
+    w = data["worst_plant"]
+    assert w["unit"] == "m" and w["binding_constraint"].startswith("simulated max |e1|")
+    argv = shlex.split(w["command"])
+    assert argv[:2] == ["ehopt", "simulate"] and str(out / w["gains_file"]) in argv
+    assert main([*argv[1:], "--json"]) == 0
+    sim = json.loads(capsys.readouterr().out)
+    assert sim["max_abs_error_m"] == pytest.approx(w["value"], rel=1e-6)
+    assert w["value"] > w["limit"]
+
+
 def test_plant_params_of_a_point_keep_the_nominal_model():
     p = PlantParams()
     spreads = SpreadSet.uniform(0.1)

@@ -4,7 +4,10 @@ The result set (``tune``, one :class:`ehopt.outputs.ResultFolder` commit) holds 
 (the nominal tune's fields plus ``robust``, ``validation`` and ``start``), ``tuning.png`` (solver
 iterations and the outer rounds), ``gains.toml`` when feasible, the validation's three worst
 plants ``validation-worst-<rank>.toml``, and on an infeasible request ``worst-plant.toml``: params
-files (``[plant]``, ``[nominal]``, ``[rig]``) that ``ehopt simulate --params`` re-runs.
+files (``[plant]``, ``[nominal]``, ``[rig]``) that ``ehopt simulate --params`` re-runs. An
+infeasible request writes no ``gains.toml``; the gains its worst plant was judged with go to
+``worst-plant-gains.toml``, which the plant's re-run command names (without them ``simulate``
+would run the controller's defaults, which limit-cycle on the rig, not the binding figure).
 """
 
 from __future__ import annotations
@@ -82,13 +85,19 @@ def write_robust(out, robust, data: dict, worst_plant=None, gains_written: bool 
                                  rig=None if w["rig"].is_ideal else w["rig"])
                 entry["params_file"], entry["command"] = name, cmd
         if worst_plant is not None:
-            plant, rig, scenario = worst_plant
-            cmd = _rerun(pb, scenario, str(out / "worst-plant.toml"), None)
+            plant, rig, scenario, binding = worst_plant
+            cmd = _rerun(pb, scenario, str(out / "worst-plant.toml"),
+                         str(out / "worst-plant-gains.toml"))
             write_plant_file(tmp / "worst-plant.toml", plant, pb.model,
                              f"plant on which the binding constraint binds\nre-run (with the "
-                             f"last gains of tuning.json): {cmd}",
+                             f"gains of tuning.json, worst-plant-gains.toml): {cmd}",
                              rig=None if rig.is_ideal else rig)
-            data["worst_plant"] = {"params_file": "worst-plant.toml", "command": cmd,
+            robust.outcome.gains.to_toml(tmp / "worst-plant-gains.toml")
+            name, value, limit, unit = binding
+            data["worst_plant"] = {"params_file": "worst-plant.toml",
+                                   "gains_file": "worst-plant-gains.toml", "command": cmd,
+                                   "scenario": scenario, "binding_constraint": name,
+                                   "value": value, "limit": limit, "unit": unit,
                                    "plant": plant_summary(plant, rig, pb.model)}
         write_json(tmp / "tuning.json", data)
         save_figure(plot_robust(robust), tmp / "tuning.png")
@@ -119,7 +128,7 @@ def run_robust(args, problem, unc, start, out, opts) -> int:
     except RobustInfeasible as exc:
         robust, code, message = exc.robust, EXIT_INFEASIBLE, str(exc)
         plant, rig = exc.plant
-        worst = (plant, rig, _scenario_of(exc.binding[0], problem))
+        worst = (plant, rig, _scenario_of(exc.binding[0], problem), exc.binding)
     data = robust_json(robust, start)
     data["feasible"] = code == 0
     data["provenance"] = provenance(plant=problem.model, gains=robust.gains,
