@@ -429,13 +429,16 @@ def _cmd_report(args) -> int:
         if bound is None:
             continue
         scen = next((s for s in simulated if s in res.claim.name), None)
+        # the reproduction runs the default gains on the paper's plant: a claim with its own
+        # gains, plant or rig (a tune's DIR/claims) is not compared with those runs
+        own = any(k in res.claim.data for k in ("gains", "plant", "rig"))
         for s in [scen] if scen else sorted(simulated):
             e1_rows.append(
                 {
                     "scenario": s,
                     "claim": res.claim.name,
                     "bound_m": bound,
-                    "simulated": simulated.get(s, {}),
+                    "simulated": {} if own else simulated.get(s, {}),
                     "shortened": repro.shortened,
                 }
             )

@@ -338,7 +338,8 @@ def write_report(
             md += ["The simulated maxima come from a **shortened** reproduction "
                    "(`--duration`): they do not cover the loads of the full scenarios.", ""]
         for row in e1_rows:
-            sims = ", ".join(f"{1e3 * v:.4g} ({k})" for k, v in row["simulated"].items())
+            sims = (", ".join(f"{1e3 * v:.4g} ({k})" for k, v in row["simulated"].items())
+                    or "- (the claim's own gains or plant; a tune's figures: its tuning.json)")
             md.append(
                 f"| {row['scenario']} | {row['claim']} | {1e3 * row['bound_m']:.4g} | {sims} |"
             )

@@ -188,6 +188,9 @@ def test_report_builds_from_the_written_claims(tmp_path, boxed, capsys):
                  "--duration", "0.2"]) == 0
     md = (out / "report.md").read_text()
     assert "tune-step1-high-speed | certified" in md and "parameter box" in md
+    # the claim's own gains on the rig: not compared with the reproduction's default-gain runs
+    row = next(x for x in md.splitlines() if x.startswith("| high-speed | tune-step1-high-speed"))
+    assert "rbfsmeso" not in row and "own gains" in row
     assert (out / "certificates" / "tune-step1-high-speed.cert.json").exists()
 
 
