@@ -246,22 +246,38 @@ def robust_bench(args) -> dict:
         entry["robust"] = {k: v for k, v in entry["robust"].items() if k != "gains"}
         if entry["tries"]:
             entry["robust"]["gains"] = entry["tries"][-1]["gains"]
-        if args.compare_only:
-            continue
-        hs = "high-speed"
-        if hs in rows.get("pid", {}) and hs in rows["robust-tuned"]:
-            entry["p95_high_speed_ratio_pid_over_robust"] = (rows["pid"][hs]["p95_m"]
-                                                             / rows["robust-tuned"][hs]["p95_m"])
-        entry["targets"] = {
-            "zero_failures": all(r["failed"] == 0 for r in rows["robust-tuned"].values()),
-            "p99_within_bound": all(r["p99_within_bound"] for r in rows["robust-tuned"].values()),
-            "p95_high_speed_5x_below_pid": entry.get("p95_high_speed_ratio_pid_over_robust", 0)
-            >= 5,
-            "robust_tune_under_10_min": entry["tries"][-1]["wall_s"] < 600,
-            "goal_bound_0_5_mm": bound <= 5e-4}
+    for entry in report["laws"].values():
+        robust_targets(entry)
     report["wall_s"] = time.perf_counter() - clock0
     report["table_md"] = table_md(report)
     return report
+
+
+def robust_targets(entry: dict, pid_rows: dict | None = None) -> dict | None:
+    """Issue 13 point 9's targets of one law's entry, into ``entry["targets"]``: from its
+    robust-tuned rows (zero failures, 99 % <= the bound, the 0.5 mm goal), its PID rows or
+    ``pid_rows`` (another run's, on the same plants: 95 % at high speed >= 5x below the PID's),
+    its feasible try's wall time (< 10 min). A target whose data the entry lacks is ``None``
+    (e.g. ``--skip-compare`` has no PID row), never a guess."""
+    rows = entry.get("table", {})
+    robust = rows.get("robust-tuned")
+    if not robust:
+        return None
+    bound = next((r["bound_m"] for r in reversed(entry.get("tries", [])) if r["feasible"]),
+                 (entry.get("robust") or {}).get("bound_m"))
+    pid = rows.get("pid") or pid_rows or {}
+    hs = "high-speed"
+    ratio = (pid[hs]["p95_m"] / robust[hs]["p95_m"]) if hs in pid and hs in robust else None
+    entry["p95_high_speed_ratio_pid_over_robust"] = ratio
+    feasible_try = next((r for r in reversed(entry.get("tries", [])) if r["feasible"]), None)
+    entry["targets"] = {
+        "zero_failures": all(r["failed"] == 0 for r in robust.values()),
+        "p99_within_bound": all(r["p99_within_bound"] for r in robust.values()),
+        "p95_high_speed_5x_below_pid": None if ratio is None else bool(ratio >= 5),
+        "robust_tune_under_10_min": (None if feasible_try is None
+                                     else bool(feasible_try["wall_s"] < 600)),
+        "goal_bound_0_5_mm": None if bound is None else bool(bound <= 5e-4)}
+    return entry["targets"]
 
 
 def _pid_problem(prob):
@@ -333,12 +349,20 @@ def main(argv=None) -> int:
                     mine = rep["laws"].setdefault(law, {"runs": []})
                     mine["runs"].append({k: v for k, v in e.items() if k != "table"})
                     mine.setdefault("table", {}).update(e.get("table", {}))
+                    mine.setdefault("tries", []).extend(e.get("tries", []))
+            pid = next((e["table"]["pid"] for e in rep["laws"].values()
+                        if "pid" in e.get("table", {})), None)  # the same plants for every law
+            for e in rep["laws"].values():
+                robust_targets(e, pid)
             rep["table_md"] = table_md(rep)
         else:
             rep = robust_bench(args)
         atomic_write_text(args.out / "bench_tune_robust.json", dumps_json(rep, indent=2) + "\n")
         atomic_write_text(args.out / "bench_tune_robust.md", rep["table_md"])
         print(rep["table_md"])
+        for law, e in rep["laws"].items():
+            if e.get("targets") is not None:  # None: a target this run has no data for
+                print(f"{law} targets: {e['targets']}")
         return 0
     if args.short:
         params, bound, duration = None, args.bound or 3e-5, 1.0

@@ -134,7 +134,7 @@ class Linearised:
         from ehopt.tune import TuningProblem
         from ehopt.tune.formulation import Evaluator
         from ehopt.tune.linear import build_linear_model
-        from ehopt.tune.models import _drop_common_mode, operating_points
+        from ehopt.tune.models import drop_common_mode, operating_points
 
         self.problem = TuningProblem.create(CTRL, scenarios=scenarios, bound=0.05, start=gains,
                                             plant=params.plant, rig=params.rig,
@@ -142,7 +142,7 @@ class Linearised:
         self.evals = Evaluator(self.problem)(gains)
         self.lm = build_linear_model(CTRL, params.rig)
         self.ops = operating_points(self.problem, self.evals, self.lm)
-        self.drop = _drop_common_mode
+        self.drop = drop_common_mode
         self.gains = gains
 
     def abscissa(self, plant, rig) -> dict:
@@ -166,12 +166,15 @@ def load_gains(path):
 
 def nominal_tuned(params, start, duration):
     """``ehopt tune --objective error --bound 6e-3 --method lmi --params rig --gains START``."""
-    from ehopt.tune import TuningProblem, tune
+    from ehopt.tune import MinError, Problem, TrackingError
 
-    pr = TuningProblem.create(CTRL, scenarios=SCENARIOS, bound=6e-3, objective="error",
-                              start=start, plant=params.plant, rig=params.rig,
-                              duration=duration)
-    return tune(pr, "lmi").gains
+    # the start is the hand-stabilised file: no automatic start, as the command with --gains
+    res = Problem(CTRL, scenarios=SCENARIOS, params=params, goals=TrackingError(6e-3),
+                  objective=MinError(), method="lmi", start=start, duration=duration,
+                  auto_start=False).solve()
+    if not res.feasible:
+        raise RuntimeError(f"the nominal tune is infeasible: {res.binding}")
+    return res.gains
 
 
 def study(gains, params, scenarios, factors, levels, r, seed, duration, sim) -> dict:

@@ -325,3 +325,41 @@ def test_readme_tuning_example_is_the_documented_command(monkeypatch):
     assert (unc.samples, unc.rounds, unc.validate) == (args.samples, args.rounds, args.validate)
     file_spreads = SpreadSet.from_toml(root / args.spread_file)
     assert sorted(map(str, unc.spreads.to_list())) == sorted(map(str, file_spreads.to_list()))
+
+
+def test_bench_tune_merge_evaluates_the_targets_across_runs(tmp_path):
+    """Issue 13 point 9: the docs' headline runs are ``--skip-compare`` (robust row only) and
+    ``--compare-only`` (nominal-tuned and PID rows, the same plants); ``--merge`` evaluates the
+    targets from both, and a target without its data is None, not passed."""
+    import subprocess
+    import sys
+
+    def row(median, p95, p99, mx, failed, bound):
+        return {"median_m": median, "p95_m": p95, "p99_m": p99, "max_m": mx, "failed": failed,
+                "activity_median_V_s": 90.0, "activity_p95_V_s": 120.0,
+                "nominal_max_abs_error_m": 1e-4, "nominal_activity_V_s": 90.0,
+                "p99_within_bound": p99 <= bound, "wall_s": 1.0}
+
+    b = 1e-3
+    robust = {"laws": {"rbfsmeso-adaptive": {
+        "tries": [{"bound_m": b, "feasible": True, "wall_s": 412.0}],
+        "robust": {"bound_m": b},
+        "table": {"robust-tuned": {"low-speed": row(1e-4, 3e-4, 3.3e-4, 3.7e-4, 0, b),
+                                   "high-speed": row(4e-4, 7e-4, 7.9e-4, 8.3e-4, 0, b)}}}}}
+    compare = {"laws": {"rbfsmeso-corrected": {"tries": [], "robust": {"bound_m": b}, "table": {
+        "pid": {"low-speed": row(4.5e-4, 5.7e-4, 6.1e-4, 6.5e-4, 0, b),
+                "high-speed": row(3.4e-3, 4.59e-3, 5e-3, 5.5e-3, 0, b)}}}}}
+    paths = []
+    for name, data in (("r", robust), ("c", compare)):
+        paths.append(tmp_path / f"{name}.json")
+        paths[-1].write_text(json.dumps(data))
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_tune.py"
+    for files, ratio_ok in ((paths, True), (paths[:1], None)):
+        out = tmp_path / f"out{len(files)}"
+        subprocess.run([sys.executable, str(script), "--merge", *map(str, files), "--out",
+                        str(out)], check=True, capture_output=True, text=True, timeout=120)
+        t = json.loads((out / "bench_tune_robust.json").read_text())["laws"][
+            "rbfsmeso-adaptive"]["targets"]
+        assert t["zero_failures"] and t["p99_within_bound"] and t["robust_tune_under_10_min"]
+        assert t["goal_bound_0_5_mm"] is False
+        assert t["p95_high_speed_5x_below_pid"] is ratio_ok  # 4.59 / 0.7 = 6.6; no PID: None

@@ -27,7 +27,7 @@ from ..observer import load_rate_bound
 from .formulation import loop_bandwidth
 from .linear import LinearModel, OperatingPoint, build_linear_model
 
-__all__ = ["operating_points", "ModelSet", "ModelUnion", "Models"]
+__all__ = ["operating_points", "drop_common_mode", "ModelSet", "ModelUnion", "Models"]
 
 TIME_SCALE = 1e3
 """Time unit of the SDPs [1/s]: eigenvalues of 1e1-1e4 1/s become 1e-2-1e1."""
@@ -58,7 +58,7 @@ def operating_points(problem, evals, lm: LinearModel,
     return out
 
 
-def _drop_common_mode(m: dict) -> dict:
+def drop_common_mode(m: dict) -> dict:
     """Replace (p1, p2) by p_L = p1 - p2 and freeze the common mode p1 + p2.
 
     The common-mode pressure is unobservable in e1 and in u to first order (the law uses
@@ -125,7 +125,7 @@ class ModelSet:
 
     def __call__(self, gains) -> Models:
         noise = self.problem.noise
-        raws = [(k, _drop_common_mode(self._raw(gains, k, op))) for k, op in self.ops]
+        raws = [(k, drop_common_mode(self._raw(gains, k, op))) for k, op in self.ops]
         if self._T is None:  # one similarity for all points and all gains of this run
             _, T = matrix_balance(raws[0][1]["A"], permute=False, separate=True)
             self._T = T[0] if isinstance(T, tuple) else T
