@@ -363,3 +363,42 @@ def test_bench_tune_merge_evaluates_the_targets_across_runs(tmp_path):
         assert t["zero_failures"] and t["p99_within_bound"] and t["robust_tune_under_10_min"]
         assert t["goal_bound_0_5_mm"] is False
         assert t["p95_high_speed_5x_below_pid"] is ratio_ok  # 4.59 / 0.7 = 6.6; no PID: None
+
+
+def test_validation_with_violations_claims_nothing_and_says_so(capsys):
+    """Issue 13 point 3: violations in the validation are counted (above the bound, above the
+    input limit, failed runs) and reported plainly; no epsilon is claimed then."""
+    from types import SimpleNamespace
+
+    from ehopt.tune.robust_output import _summary
+    from ehopt.tune.validation import validate
+
+    pb = TuningProblem.create("rbfsmeso-corrected", bound=1e-3, duration=0.1,
+                              scenarios=("high-speed",))
+    e = np.array([5e-4, 2e-3, 4e-4, 3e-4])  # plant 1 above the bound
+    u = np.array([1.0, 1.0, 9.0, 1.0])  # plant 2 above 0.8 u_max
+    ok = np.array([True, True, True, False])  # plant 3 failed
+    res = SimpleNamespace(
+        spec=SimpleNamespace(scenario=SimpleNamespace(name="high-speed"),
+                             plant=lambda i: PlantParams(), rig_of=lambda i: None),
+        quantiles=lambda: {"max_abs_error_m": {"median": 4.5e-4, "p95": 2e-3, "p99": 2e-3,
+                                               "max": 2e-3},
+                           "rms_du_dt": {"median": 1.0, "p95": 1.0, "p99": 1.0, "max": 1.0}},
+        metrics={"max_abs_error_m": e, "max_abs_u": u}, ok=ok,
+        status=["ok" if k else "failed" for k in ok], nominal={}, info={"wall_s": 0.0})
+    runner = SimpleNamespace(montecarlo=lambda gains, n, seed, progress=False: [res])
+    v = validate(pb, Uncertainty(SpreadSet.uniform(0.2), validate=4), pb.start, runner)
+    s = v.per_scenario["high-speed"]
+    assert (v.violations, v.failures) == (3, 1)
+    assert (s["above_bound"], s["above_u_limit"], s["failed"]) == (1, 1, 1)
+    assert v.epsilon is None and v.to_dict()["epsilon"] is None
+    assert "3 of 4 fresh plants VIOLATE" in v.statement()
+    assert "no probabilistic guarantee" in v.statement()
+    assert [w["index"] for w in v.worst] == [3, 1, 2]  # failed, then e1 at 2x, then |u| at 1.125x
+    robust = SimpleNamespace(outcome=SimpleNamespace(certified_bound_m=None, problem=pb,
+                                                     gains=pb.start),
+                             rounds=[{}], working=[None], phases={"tune_s": 1.0},
+                             validation=v)
+    _summary(robust, {})
+    printed = capsys.readouterr().out
+    assert "VIOLATE" in printed and "NOT supported: 3 violations" in printed
