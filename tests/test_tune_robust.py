@@ -192,6 +192,7 @@ def test_robust_cli_end_to_end_short(tmp_path, capsys):
         assert data["worst_plant"]["command"].startswith("ehopt simulate")
 
 
+@pytest.mark.slow  # a 0.3 s robust round, its analysis and the re-run: 7-13 s loaded
 def test_infeasible_worst_plant_command_reproduces_the_binding_figure(tmp_path, capsys):
     """Exit 1: the re-run command written for the worst plant (params file and the gains it was
     judged with) gives the binding constraint's figure; without the gains file, ``simulate``
@@ -402,3 +403,21 @@ def test_validation_with_violations_claims_nothing_and_says_so(capsys):
     _summary(robust, {})
     printed = capsys.readouterr().out
     assert "VIOLATE" in printed and "NOT supported: 3 violations" in printed
+
+
+@pytest.mark.slow  # two 2 s rig scenarios through the start check and an LMI tune: 12 s loaded
+def test_tune_on_the_rig_starts_from_the_defaults_and_says_so_in_one_line(tmp_path, capsys):
+    """Issue 13 point 5: ``ehopt tune --params rig`` from the controller's defaults (which
+    limit-cycle there) finds a stabilising start by itself, says what it did in one line, and
+    tunes (2 s scenarios: the first loop-rate cap, 283 1/s, works, as on the 20 s ones)."""
+    out = tmp_path / "t"
+    code = main(["tune", "--params", "rig", "--bound", "6e-3", "--duration", "2",
+                 "--max-iter", "3", "--out", str(out)])
+    err = capsys.readouterr().err.splitlines()
+    assert code == 0 and (out / "gains.toml").exists()
+    said = [x for x in err if "start:" in x]
+    assert len(said) == 1 and "slowed onto it" in said[0] and "runs pass" in said[0], err
+    start = json.loads((out / "tuning.json").read_text())["start"]
+    assert start["changed"] and not start["tries"][0]["runs_pass"]  # the defaults fail
+    assert start["tries"][-1]["runs_pass"] and start["tries"][-1]["linear_stable"]
+    assert start["tries"][-1]["cap_rad_s"] == pytest.approx(283, rel=0.01)

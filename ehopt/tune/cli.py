@@ -36,7 +36,8 @@ def add_parser(sub) -> None:
         exit_codes={0: "tuned: gains.toml, tuning.json and tuning.png written (with --out)",
                     EXIT_INFEASIBLE: "infeasible: no gain set met every constraint; the binding "
                     "one is named on stderr, tuning.json and tuning.png written, no gains.toml "
-                    "(a previous run's is removed)"},
+                    "(a previous run's is removed); a robust tune also writes worst-plant.toml "
+                    "and worst-plant-gains.toml, which ehopt simulate re-runs"},
         details="Constraints, solvers and the fields of tuning.json: docs/tuning.md.",
     )
     p.add_argument("--controller", default="rbfsmeso-corrected",
