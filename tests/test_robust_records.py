@@ -1,6 +1,6 @@
-"""Issue 13 point 7: the robust rows of the README's robustness table and of docs/results.md come
-from the run records committed in docs/runs/issue13 (each tune's own validation on 1000 unseen
-plants), at their printed precision."""
+"""Issue 13 point 7: the robust rows of the README's robustness table (the nominal plant's
+column too) and of docs/results.md come from the run records committed in docs/runs/issue13
+(each tune's own validation on 1000 unseen plants), at their printed precision."""
 
 from __future__ import annotations
 
@@ -40,7 +40,7 @@ def _cells(text: str, label: str) -> list[str]:
 def test_readme_robust_rows_are_the_records(name):
     rec = _record(name)
     cells = _cells((ROOT / "README.md").read_text(), name)
-    assert len(cells) == 6
+    assert len(cells) == 7
     for cell, key in zip(cells[:4], ("median", "p95", "p99", "max")):
         for part, scen in zip(cell.split(" / "), SCENARIOS):
             _same(part, 1e3 * rec[scen]["quantiles"]["max_abs_error_m"][key])
@@ -48,6 +48,8 @@ def test_readme_robust_rows_are_the_records(name):
         assert int(part) == rec[scen]["failed"]
     for part, scen in zip(cells[5].split(" / "), SCENARIOS):
         _same(part, rec[scen]["quantiles"]["rms_du_dt"]["median"])
+    for part, scen in zip(cells[6].split(" / "), SCENARIOS):  # the price on the nominal plant
+        _same(part, 1e3 * rec[scen]["nominal"]["max_abs_error_m"])
 
 
 @pytest.mark.parametrize("name", sorted(RECORDS))
