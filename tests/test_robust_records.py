@@ -5,7 +5,6 @@ column too) and of docs/results.md come from the run records committed in docs/r
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import pytest
@@ -13,7 +12,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 RECORDS = {"corrected 2 mm": "corrected-2mm-corners-tuning.json",
            "adaptive 1 mm": "adaptive-1mm-corners-tuning.json"}
-RESULTS_ROWS = {"corrected 2 mm": "corrected, robust 2 mm", "adaptive 1 mm": "adaptive, robust 1 mm"}
+RESULTS_ROWS = {"corrected 2 mm": "corrected, robust 2 mm",
+                "adaptive 1 mm": "adaptive, robust 1 mm"}
 SCENARIOS = ("low-speed", "high-speed")
 
 
