@@ -7,7 +7,7 @@ Usage::
 Writes ``DIR/simulation_benchmark.json`` (machine, every wall time, accuracy, ratios, memory, date)
 and ``DIR/simulation_benchmark.md`` (a small table a README can quote) and prints the table.
 
-What is measured, on the high-speed scenario (20 s; ``--short``: 2 s and 1 s):
+What is measured, on the high-speed scenario (20 s; ``--short``: 1 s):
 
 * **PID loop** (kp = 1500, ki = 10, kd = 0, default :class:`~ehopt.params.PlantParams`, valve
   saturation): ehopt RK4 at dt = 1e-4 and 1e-5 (and 5e-4, the step whose error is comparable with
@@ -26,7 +26,8 @@ What is measured, on the high-speed scenario (20 s; ``--short``: 2 s and 1 s):
   process that only imports ehopt and casadi.
 
 Compile time is measured once with an empty compile cache (a fresh ``EHOPT_CACHE_DIR``) and
-reported apart from the run times; ratios compare run times only.
+reported apart from the run times; ratios compare run times only. ``--short`` keeps the configured
+cache (``compile_cache`` in the JSON), so its compile times are 0 for libraries found there.
 """
 
 from __future__ import annotations
@@ -863,13 +864,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", required=True, type=Path, help="folder for the JSON and Markdown")
     parser.add_argument("--short", action="store_true",
-                        help="quick mode for tests: 2 s PID, 1 s rbfsmeso-corrected, fewer repeats")
+                        help="quick mode for tests: 1 s PID, 1 s rbfsmeso-corrected, fewer "
+                             "repeats, the configured compile cache")
     args = parser.parse_args(argv)
 
     if args.short:
-        durations = {"pid": 2.0, "rbf": 1.0}
+        durations = {"pid": 1.0, "rbf": 1.0}
         repeats = {"ehopt": 3, "ehopt_slow": 1, "scipy": 1, "control": 1, "scipy_slow": 1,
-                   "c_limit": 3}
+                   "c_limit": 1}
     else:
         durations = {"pid": 20.0, "rbf": 20.0}
         repeats = {"ehopt": 5, "ehopt_slow": 2, "scipy": 3, "control": 3, "scipy_slow": 2,
@@ -877,8 +879,11 @@ def main(argv: list[str] | None = None) -> int:
 
     # An empty compile cache, so compile_s is a first-use figure; cache_dir() reads the variable
     # on every call and the subprocesses of the memory measurement inherit it (warm by then).
+    # --short (the tests' mode, whose timings nobody reads) keeps the configured cache instead:
+    # the test session has compiled the same loops already, and compile_s is then 0.
     cache = tempfile.mkdtemp(prefix="ehopt-bench-cache-")
-    os.environ["EHOPT_CACHE_DIR"] = cache
+    if not args.short:
+        os.environ["EHOPT_CACHE_DIR"] = cache
     started = time.perf_counter()
     try:
         data = {
@@ -886,6 +891,7 @@ def main(argv: list[str] | None = None) -> int:
             "issue": "fast simulator, point 8",
             "date": datetime.now(UTC).isoformat(timespec="seconds"),
             "mode": "short" if args.short else "full",
+            "compile_cache": "configured" if args.short else "empty",
             "machine": machine_info(),
             "repeats": repeats,
             "output_dt_s": OUTPUT_DT,

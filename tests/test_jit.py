@@ -155,3 +155,29 @@ def test_two_processes_missing_the_cache_compile_the_library_once(tmp_path, monk
     assert sorted(r.cached for r in results) == [False, True]
     assert all(float(r.functions["twice_sin"](0.5)) == pytest.approx(VALUE, abs=1e-12)
                for r in results)
+
+
+def test_the_session_cache_copies_only_complete_libraries(tmp_path, monkeypatch):
+    """tests/conftest.py seeds the session's cache from $EHOPT_CACHE_DIR (CI: what `ehopt
+    reproduce` compiled): a complete library is copied and loads from the copy without a compile;
+    a damaged one, or one without its checksum, is not copied; the source is never changed."""
+    from conftest import _seed
+
+    source, dest = tmp_path / "user", tmp_path / "session"
+    dest.mkdir()
+    monkeypatch.setenv("EHOPT_CACHE_DIR", str(source))
+    monkeypatch.setattr(jit, "_private_cache", None)
+    good = jit.compile_functions(_tiny(), name="tiny").library
+    x = ca.SX.sym("x")
+    other = jit.compile_functions([ca.Function("thrice", [x], [3 * x])], name="other").library
+    bare = jit.compile_functions([ca.Function("four", [x], [4 * x])], name="bare").library
+    other.write_bytes(other.read_bytes()[:100])  # damaged after its checksum was written
+    Path(str(bare) + ".sha256").unlink()
+    before = {p.name: p.read_bytes() for p in source.iterdir()}
+    assert _seed(str(source), str(dest)) == 1
+    assert sorted(p.name for p in dest.iterdir()) == [good.name, good.name + ".sha256"]
+    assert {p.name: p.read_bytes() for p in source.iterdir()} == before
+    monkeypatch.setenv("EHOPT_CACHE_DIR", str(dest))
+    copy = jit.compile_functions(_tiny(), name="tiny")
+    assert copy.cached and copy.library == dest / good.name
+    assert float(copy.functions["twice_sin"](0.5)) == pytest.approx(VALUE, abs=1e-12)

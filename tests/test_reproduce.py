@@ -9,9 +9,11 @@ from ehopt.cli import main
 from ehopt.reproduce import PAPER_FIGURES, RunSpec, default_runs, reproduce
 
 
-def test_short_pipeline_writes_table_json_and_figures(tmp_path):
-    repro = reproduce(tmp_path, duration=0.05)  # the files, not the figures: 0.05 s suffices
-    assert len(repro.rows) == 6
+def test_short_pipeline_writes_table_json_and_figures(tmp_path, capsys):
+    """`ehopt reproduce --duration 0.05 --json`: its JSON on stdout and the files it writes (the
+    files, not the figures: 0.05 s suffices); one run for the command and the pipeline behind it."""
+    assert main(["reproduce", "--out", str(tmp_path), "--duration", "0.05", "--json"]) == 0
+    assert len(json.loads(capsys.readouterr().out)["rows"]) == 6
     names = {p.name for p in tmp_path.iterdir()}
     assert {
         "reproduction.md",
@@ -24,6 +26,7 @@ def test_short_pipeline_writes_table_json_and_figures(tmp_path):
         "fig10_eso_high-speed.png",
     } <= names
     data = json.loads((tmp_path / "reproduction.json").read_text())
+    assert len(data["rows"]) == 6
     assert {r["controller"] for r in data["rows"]} == {"pid", "rbfsmeso", "rbfsmeso-corrected"}
     assert all("halving_rel_change" in r for r in data["rows"])
     md = (tmp_path / "reproduction.md").read_text()
@@ -122,9 +125,3 @@ def test_paper_faithful_law_with_cvodes_low_speed():
     assert row["status"] == "ok"
     assert row["max_abs_error_m"] <= PAPER_FIGURES["max_abs_error_m"][("rbfsmeso", "low-speed")]
 
-
-def test_cli_reproduce_json(capsys, tmp_path):
-    code = main(["reproduce", "--out", str(tmp_path), "--duration", "0.05", "--json"])
-    out = capsys.readouterr().out
-    assert code == 0
-    assert len(json.loads(out)["rows"]) == 6
