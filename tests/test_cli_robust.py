@@ -221,9 +221,13 @@ def _cpu_seconds(pid: int) -> float:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs /proc")
-def test_rerun_replaces_its_own_set_and_an_interrupted_run_changes_nothing(tmp_path):
+def test_rerun_replaces_its_own_set_and_an_interrupted_run_changes_nothing(tmp_path, capsys):
+    from ehopt.cli import main
+
     out = tmp_path / "run"
-    assert ehopt("simulate", "--duration", "0.01", "--out", out).returncode == 0
+    # the two complete runs in this process (the same code after start-up; a subprocess costs
+    # 1-2 s of CPU), the interrupted one below in a subprocess that receives the signal
+    assert main(["simulate", "--duration", "0.01", "--out", str(out)]) == 0
     # pretend the set had one more file last time, and another set shares the folder
     manifest = json.loads((out / ".ehopt-sets.json").read_text())
     manifest["sets"]["pid-low-speed"].append("pid-low-speed-stale.png")
@@ -232,7 +236,8 @@ def test_rerun_replaces_its_own_set_and_an_interrupted_run_changes_nothing(tmp_p
     (out / "pid-low-speed-stale.png").write_text("old")
     (out / "other.txt").write_text("kept")
     (out / "notes.txt").write_text("a file of nobody's set is kept too")
-    assert ehopt("simulate", "--duration", "0.01", "--out", out).returncode == 0
+    assert main(["simulate", "--duration", "0.01", "--out", str(out)]) == 0
+    capsys.readouterr()
     names = {p.name for p in out.iterdir()}
     assert "pid-low-speed-stale.png" not in names
     assert {"pid-low-speed.npz", "pid-low-speed.csv", "other.txt", "notes.txt"} <= names
@@ -245,11 +250,11 @@ def test_rerun_replaces_its_own_set_and_an_interrupted_run_changes_nothing(tmp_p
     env = os.environ.copy()
     env["PYTHONPATH"] = str(ROOT)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "ehopt", "simulate", "--duration", "20", "--dt", "1e-6",
+        [sys.executable, "-m", "ehopt", "simulate", "--duration", "50", "--dt", "1e-6",
          "--out", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
-    # interrupt once it is simulating: imports and building take ~0.6 s of CPU, the 2e7 steps
-    # several seconds (gcc runs in a child, not counted)
+    # interrupt once it is simulating: imports and building take ~0.6 s of CPU, the 5e7 steps
+    # about 30 s (gcc runs in a child, not counted; 2e7 steps, 13 s, once ended first under load)
     deadline = time.monotonic() + 120
     while _cpu_seconds(proc.pid) < 1.2 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
