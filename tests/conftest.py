@@ -71,18 +71,21 @@ if _OWNER and _USER_CACHE and os.environ.get("EHOPT_TEST_COLD_CACHE", "") in (""
 os.environ["EHOPT_CACHE_DIR"] = _SESSION_CACHE
 
 
-# The longest files first (seconds per file from `--durations`, 2026-12-21): pytest-xdist's
-# --dist loadfile hands whole files to the workers in collection order, whichever is free next,
-# so the longest last file decides how long one worker waits for the other. test_robust_studies
-# comes after test_montecarlo_answers, which compiles the 27-node adaptive law's two kernels
-# that the rbf_adaptation study needs too (on the other worker it would wait for them). The
-# order only schedules: a stale list costs balance, never a result; files not named keep their
-# alphabetical order after these, and tests keep their order within a file.
-FIRST = ("test_cli_robust.py", "test_montecarlo_answers.py", "test_benchmarks.py",
-         "test_studies.py", "test_verify.py", "test_soundness.py", "test_tune.py",
+# The longest files first (seconds per file, 2026-12-21): pytest-xdist's --dist loadfile hands
+# whole files to the workers, whichever is nearly done next, in collection order (addopts has
+# --no-loadscope-reorder; by default xdist would sort files by their number of tests, which says
+# little about their time), so the last files decide how long one worker waits for the other.
+# test_robust_studies comes after test_montecarlo_answers, which compiles the two kernels of the
+# 27-node adaptive law that the rbf_adaptation study needs too (at the same time on the other
+# worker it would wait for them). The order only schedules: a stale list costs balance, never a
+# result; the files not named follow in alphabetical order, and tests keep their order in a file.
+FIRST = ("test_cli_robust.py", "test_montecarlo_answers.py", "test_studies.py",
+         "test_benchmarks.py", "test_verify.py", "test_soundness.py", "test_tune.py",
          "test_robust_studies.py", "test_accuracy.py", "test_verify_input.py", "test_rig.py",
          "test_tune_studies.py", "test_identify.py", "test_interval.py", "test_reproduce.py",
-         "test_layering.py", "test_robust_sensitivity.py", "test_montecarlo.py")
+         "test_layering.py", "test_robust_sensitivity.py", "test_montecarlo.py",
+         "test_montecarlo_fallback.py", "test_figures.py", "test_redteam.py",
+         "test_output_columns.py")
 
 
 def pytest_collection_modifyitems(session, config, items):

@@ -250,11 +250,14 @@ def test_rerun_replaces_its_own_set_and_an_interrupted_run_changes_nothing(tmp_p
     env = os.environ.copy()
     env["PYTHONPATH"] = str(ROOT)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "ehopt", "simulate", "--duration", "50", "--dt", "1e-6",
+        [sys.executable, "-m", "ehopt", "simulate", "--duration", "20", "--dt", "1e-6",
          "--out", str(out)], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        # SIGINT at its default in the child, as a shell starts it: an ignored SIGINT is
+        # inherited through exec (the test failed twice in loaded full runs, never alone)
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
-    # interrupt once it is simulating: imports and building take ~0.6 s of CPU, the 5e7 steps
-    # about 30 s (gcc runs in a child, not counted; 2e7 steps, 13 s, once ended first under load)
+    # interrupt once it is simulating: imports and building take ~0.6 s of CPU, the 2e7 steps
+    # several seconds (gcc runs in a child, not counted)
     deadline = time.monotonic() + 120
     while _cpu_seconds(proc.pid) < 1.2 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
