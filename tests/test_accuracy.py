@@ -22,11 +22,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("control")  # the benchmark module imports python-control
+from ehopt import PlantParams, Simulator, load_scenario
 
-from scipy.integrate import solve_ivp  # noqa: E402
-
-from ehopt import PlantParams, Simulator, load_scenario  # noqa: E402
+# the benchmark module imports python-control: looked up, not imported (~3 s at collection,
+# paid by every pytest-xdist worker whether it runs this file or not; scipy.integrate likewise
+# where it is used)
+pytestmark = pytest.mark.skipif(importlib.util.find_spec("control") is None,
+                                reason="needs python-control")
 
 ROOT = Path(__file__).resolve().parents[1]
 UM = 1e6
@@ -54,6 +56,8 @@ def bench():
 def reference(bench):
     """LSODA at rtol 1e-12 on the independent numpy model, PID, both scenarios, 20 s at 1 kHz
     (exactly as the benchmark builds its reference)."""
+    from scipy.integrate import solve_ivp
+
     plant, gains = PlantParams(), bench.PID_GAINS
     out = {}
     sim = Simulator("pid", dt=1e-4)
@@ -177,6 +181,8 @@ def test_readme_speed_table_accuracy_is_current(reference, pid_runs, bench):
     # the numpy right-hand side under LSODA at rtol 1e-8 (the row the 30x ratio compares with)
     printed = re.search(r"\| scipy solve_ivp LSODA, numpy right-hand side \| rtol = 1e-8 \|"
                         r"[^|]*\| ([0-9.e-]+) \|", text).group(1)
+    from scipy.integrate import solve_ivp
+
     sim = Simulator("pid", dt=1e-4)
     sc, plant = load_scenario("high-speed"), PlantParams()
     sol = solve_ivp(bench.numpy_pid_rhs(plant, bench.PID_GAINS, sc), (0.0, t[-1]),

@@ -4,6 +4,7 @@ This is an accuracy check, not a timing test: wall times depend on the machine a
 are never asserted on.
 """
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -11,7 +12,10 @@ from pathlib import Path
 
 import pytest
 
-pytest.importorskip("control")  # the benchmark compares with python-control
+# the benchmark compares with python-control: looked up, not imported (~3 s at collection,
+# paid by every pytest-xdist worker whether it runs this file or not)
+pytestmark = pytest.mark.skipif(importlib.util.find_spec("control") is None,
+                                reason="needs python-control")
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_simulation.py"
 

@@ -102,13 +102,15 @@ def test_pid_lands_near_the_paper_and_the_corrected_law_beats_it(full_rows):
 
 def test_paper_faithful_law_with_rk4_at_its_step(tmp_path):
     """The paper's law at 5e-6 s (explicit RK4): at or below the paper, but the maximum error
-    still moves under step halving (discrete chattering of atan(K2 s2))."""
+    still moves under step halving (discrete chattering of atan(K2 s2)). 2 s: the largest error
+    falls before 2 s, so it and its halving change are the 4-s run's to the bit (0.00228 mm,
+    87 %; 1 s gives 0.00074 mm, 27 %)."""
     repro = reproduce(
         None,
         runs=[RunSpec("rbfsmeso", "rk4", 5e-6)],
         plots=False,
         scenarios=("low-speed",),
-        duration=4.0,
+        duration=2.0,
     )
     row = repro.rows[0]
     assert row["status"] == "ok"
