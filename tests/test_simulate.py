@@ -126,7 +126,7 @@ def test_compile_cache_is_reused(plant):
 
     from ehopt.jit import cache_dir
 
-    # the session's own fresh cache, never the user's (tests/conftest.py)
+    # the session's own cache, never the user's (tests/conftest.py copies complete libraries)
     assert os.path.basename(cache_dir()).startswith("ehopt-test-cache-")
     a = Simulator("pid", dt=1e-4)
     b = Simulator("pid", dt=1e-4)
