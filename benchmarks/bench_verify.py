@@ -53,9 +53,15 @@ def _best(fn, repeats: int):
     return best, result
 
 
-def bench_proofs(repeats: int) -> list[dict]:
+SHORT_PROOFS = ("step1-paper-eq25", "combined-paper", "combined-corrected")
+"""The claims the short mode times (the tests' proofs test verifies every claim of proofs/)."""
+
+
+def bench_proofs(repeats: int, only=None) -> list[dict]:
     rows = []
     for path in sorted((ROOT / "proofs").glob("*.toml")):
+        if only is not None and path.stem not in only:
+            continue
         claim = load_claim(path)
         wall, res = _best(lambda c=claim: verify_claim(c, "sound"), repeats)
         rows.append({"claim": claim.name, "status": res.status, "expect": claim.expect,
@@ -206,7 +212,7 @@ def vdp_true_level(starts: int = 48) -> float:
     return best
 
 
-def bench_region(repeats: int) -> dict:
+def bench_region(repeats: int, starts: int = 48) -> dict:
     from ehopt.verify.region import maximize_region
 
     claim = claim_from_dict(VDP, name="vdp")
@@ -215,7 +221,7 @@ def bench_region(repeats: int) -> dict:
         start = time.perf_counter()
         res = maximize_region(claim, rtol=0.01)
         times.append(time.perf_counter() - start)
-    true = vdp_true_level()
+    true = vdp_true_level(starts)
     one = claim_from_dict({**VDP, "claim": {**VDP["claim"], "region": 2.2}}, name="vdp-2.2")
     wall_one, one_res = _best(lambda: verify_claim(one, "sound"), repeats)
     return {"certified": res.certified, "refuted": res.refuted, "true_level": true,
@@ -286,7 +292,9 @@ def main(argv=None) -> int:
             "mode": "short" if args.short else "full",
             "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(),
                         "python": platform.python_version()},
-            "proofs": bench_proofs(repeats), "region": bench_region(repeats),
+            "proofs": bench_proofs(repeats, SHORT_PROOFS if args.short else None),
+            # 24 SLSQP starts give the 48 starts' level to the bit (2026-12-21)
+            "region": bench_region(repeats, 24 if args.short else 48),
             "dimensions": bench_dimensions(dims, repeats),
             "expression_size": bench_expression_size([2, 4] if args.short else [2, 4, 8, 12, 16],
                                                      repeats),
