@@ -66,3 +66,44 @@ def test_results_robust_rows_are_the_records(name):
         _same(cells[5], q["rms_du_dt"]["median"])
         _same(cells[6], 1e3 * rec[scen]["nominal"]["max_abs_error_m"])
         _same(cells[7], rec[scen]["nominal"]["rms_du_dt"])
+
+
+COMPARE = "compare-1mm-bench_tune_robust.json"
+"""``python benchmarks/bench_tune.py --robust --laws rbfsmeso-corrected --bounds 1e-3
+--compare-only``: the nominal-tuned and PID rows on the same 1000 plants."""
+
+
+def _compare(gains):
+    data = json.loads((ROOT / "docs" / "runs" / "issue13" / COMPARE).read_text())
+    return data["laws"]["rbfsmeso-corrected"]["table"][gains]
+
+
+@pytest.mark.parametrize("gains", ["nominal-tuned", "pid"])
+def test_comparison_rows_are_the_record(gains):
+    rec = _compare(gains)
+    readme = (ROOT / "README.md").read_text().splitlines()
+    # the robustness table's row (the reproduction table has a "| pid |" row too)
+    line = next(x for x in readme if x.startswith(f"| {gains} |") and " / " in x)
+    cells = [c.strip() for c in line.strip().strip("|").split("|")][1:]
+    for cell, key in zip(cells[:4], ("median_m", "p95_m", "p99_m", "max_m")):
+        for part, scen in zip(cell.split(" / "), SCENARIOS):
+            _same(part, 1e3 * rec[scen][key])
+    for part, scen in zip(cells[4].split(" / "), SCENARIOS):
+        assert int(part) == rec[scen]["failed"]
+    for part, scen in zip(cells[5].split(" / "), SCENARIOS):
+        _same(part, rec[scen]["activity_median_V_s"])
+    for part, scen in zip(cells[6].split(" / "), SCENARIOS):
+        _same(part, 1e3 * rec[scen]["nominal_max_abs_error_m"])
+    text = (ROOT / "docs" / "results.md").read_text()
+    for scen in SCENARIOS:
+        # the comparison table's row (gains, scenario, eight figures), the last of its shape
+        rows = [[c.strip() for c in x.strip().strip("|").split("|")] for x in text.splitlines()
+                if x.startswith(f"| {gains} | {scen} |")]
+        cells = [c for c in rows if len(c) == 10][-1][2:]  # the last such table
+        r = rec[scen]
+        for cell, key in zip(cells[:4], ("median_m", "p95_m", "p99_m", "max_m")):
+            _same(cell, 1e3 * r[key])
+        assert int(cells[4]) == r["failed"]
+        _same(cells[5], r["activity_median_V_s"])
+        _same(cells[6], 1e3 * r["nominal_max_abs_error_m"])
+        _same(cells[7], r["nominal_activity_V_s"])
