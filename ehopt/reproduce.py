@@ -20,6 +20,7 @@ import numpy as np
 
 from .outputs import ResultFolder, check_output_dir, provenance, write_json
 from .params import PlantParams
+from .progress import Progress
 from .records import atomic_write_text
 from .results import SimulationResult
 from .scenarios import load_scenario
@@ -208,7 +209,8 @@ def reproduce(
     plots : bool
         Write PNG figures like the paper's Figs. 5-10.
     progress : bool
-        Print one line per run on stderr when it is a terminal.
+        Print one line per run on stderr when it is a terminal; off a terminal a status line
+        over the whole job every 30 s (:class:`~ehopt.progress.Progress`), on long jobs only.
     """
     runs = default_runs() if runs is None else runs
     if out is not None:
@@ -216,6 +218,11 @@ def reproduce(
     plant = PlantParams()
     start = time.perf_counter()
     rows, results = [], {}
+    total = sum(len(scenarios) * (2 if halving and s.method != "cvodes" else 1) for s in runs)
+    # off a terminal each run's own status (sim.single) shows only runs above 30 s, and the job
+    # is a dozen shorter runs: one status over all of them (on a terminal each run draws a bar)
+    status = Progress(total, "reproduce", enabled=progress and not sys.stderr.isatty())
+    done = 0
     for spec in runs:
         sim = Simulator(spec.controller, dt=spec.dt, method=spec.method)
         half = (
@@ -229,6 +236,8 @@ def reproduce(
             if progress and sys.stderr.isatty():
                 print(f"reproduce: {spec.controller} / {name} ...", file=sys.stderr, flush=True)
             res = sim.run(plant, gains, sc, duration=duration)
+            done += 1
+            status.update(done)
             row = {
                 "controller": spec.controller,
                 "scenario": name,
@@ -252,11 +261,14 @@ def reproduce(
                 row["paper_eso_N"] = _paper_eso(name)
             if half is not None:
                 res_half = half.run(plant, gains, sc, duration=duration)
+                done += 1
+                status.update(done)
                 e0, e1 = res.metrics["max_abs_error_m"], res_half.metrics["max_abs_error_m"]
                 row["halving_max_abs_error_m"] = e1
                 row["halving_rel_change"] = float(abs(e0 - e1) / max(abs(e1), 1e-300))
             rows.append(row)
             results[(spec.controller, name)] = res
+    status.close()
     repro = Reproduction(
         rows=rows,
         wall_s=time.perf_counter() - start,

@@ -51,6 +51,24 @@ def test_reproduce_and_report_have_a_job_budget(capsys, tmp_path):
     assert "12 runs" in err and not (tmp_path / "r").exists()
 
 
+def test_reproduce_writes_status_lines_off_a_terminal(capsys, monkeypatch):
+    import functools
+
+    import ehopt.reproduce as rep
+
+    # a dozen runs of < 30 s each: without a status over the whole job, a pipe saw nothing for
+    # the 80-140 s of `ehopt reproduce` (each run's own status shows only runs above 30 s)
+    monkeypatch.setattr(rep, "Progress", functools.partial(Progress, interval=1e-9))
+    rep.reproduce(None, runs=[rep.RunSpec("pid", "rk4", 1e-3)], scenarios=("low-speed",),
+                  duration=0.05, plots=False, progress=True)
+    status = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("reproduce: ")]
+    assert status[0].startswith("reproduce: 50.0 % (1 of 2), ")  # the run, then at dt/2
+    assert status[-1].startswith("reproduce: 100.0 % (2 of 2), ") and status[-1].endswith("done")
+    rep.reproduce(None, runs=[rep.RunSpec("pid", "rk4", 1e-3)], scenarios=("low-speed",),
+                  duration=0.05, plots=False, halving=False)  # progress=False: silent
+    assert "reproduce: " not in capsys.readouterr().err
+
+
 def test_the_cost_model():
     assert set(STEP_COST_S) == set(RUN_COST_S)
     assert run_seconds("pid", False, "batch", 1000) == pytest.approx(

@@ -7,6 +7,7 @@ functions included), so a lazy import inside a function cannot hide a circle.
 import ast
 import functools
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -86,6 +87,16 @@ def test_the_circle_check_finds_a_circle():
     assert "ehopt.robust.dask_runner" in edges["ehopt.robust.montecarlo"]
     assert "ehopt.controllers.gainsfile" in edges["ehopt.robust.cli"]
     assert "ehopt.cli" not in edges["ehopt.robust.cli"] | edges["ehopt.tune.cli"]
+
+
+def test_the_documented_layering_names_every_module():
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    floors = text[text.index("```\nfloor 6"): text.index("floor 0")]
+    floors += text[text.index("floor 0"):].split("```")[0]
+    words = set(re.findall(r"[a-z_]+", floors))
+    missing = sorted(m for m, f in _modules().items()
+                     if f.stem not in {"__init__", "__main__"} and f.stem not in words)
+    assert not missing, f"modules not placed on a floor in docs/architecture.md: {missing}"
 
 
 _PROBE = """

@@ -105,3 +105,20 @@ def test_montecarlo_and_reproduction_columns_are_documented():
     md = Reproduction.table_markdown(type("X", (), {"rows": []})())
     columns = [c.strip() for c in md.splitlines()[0].strip("|").split("|")]
     assert len(columns) == len(set(columns)) and all(table.get(c) for c in columns)
+
+
+def test_excitation_columns_are_documented(tmp_path):
+    import json
+
+    from ehopt.identify.excitation import Design, write_design
+
+    t = np.arange(4) / 1e3
+    check = {"stroke_limit": 0.1, "p_low": 1e6, "p_high": 2e7}
+    design = Design("multisine", t, np.zeros(4), 1.0, check, True, "ok",
+                    {"y": np.zeros(4), "p1": np.full(4, 1e7), "p2": np.full(4, 1e7)})
+    write_design(design, tmp_path / "d")
+    header = (tmp_path / "d" / "excitation.csv").read_text().splitlines()[0].split(",")
+    table = _documented("`excitation.csv`")
+    assert header == list(table) == ["t", "u"]
+    units = json.loads((tmp_path / "d" / "excitation.json").read_text())["columns"]
+    assert units == table  # the JSON's units are the documented ones
