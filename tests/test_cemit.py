@@ -236,6 +236,19 @@ def test_montecarlo_falls_back_when_an_operation_is_not_supported(monkeypatch, c
     assert "OP_ADD" in out.err and "running each sample through the ordinary Simulator" in out.err
 
 
+def test_a_single_run_says_in_its_results_why_it_has_no_c_kernel(monkeypatch):
+    from ehopt import PlantParams, Simulator, load_scenario
+
+    ops = {k: v for k, v in cemit._OPS.items() if v[0] != "ADD"}  # as a CasADi of other op codes
+    monkeypatch.setattr(cemit, "_OPS", ops)
+    sim = Simulator("pid", dt=1e-3)
+    gains = sim.loop.controller.default_gains()
+    res = sim.run(PlantParams(), gains, load_scenario("low-speed"), duration=0.01)
+    assert res.status == "ok" and res.info["backend"] == "casadi"
+    # in the results, not only in jit's note on stderr (printed once per process)
+    assert "no C kernel" in res.info["backend_detail"] and "OP_ADD" in res.info["backend_detail"]
+
+
 def test_sparse_inputs_and_outputs_use_dense_positions():
     c = ca.SX.sym("c", ca.Sparsity.triplet(3, 1, [0, 2], [0, 0]))  # nonzeros at rows 0 and 2
     f = ca.Function("s", [c], [ca.vertcat(c[2], ca.SX(1, 1), c[0])])

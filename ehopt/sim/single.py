@@ -126,10 +126,13 @@ class Simulator:
                                          backend="vm" if backend == "vm" else "auto")
             self._run_chunk = compiled.functions["chunk"]
             self.backend = "casadi" if compiled.backend == "native" else compiled.backend
-            if why_not and self.backend == "casadi":  # else jit's note said why already
-                _note(f"{why_not}; single runs use CasADi's compiled code instead")
             self.compile_s = compiled.compile_s
             self.backend_detail = compiled.describe()
+            if why_not and self.backend == "casadi":  # else jit's note said why already
+                _note(f"{why_not}; single runs use CasADi's compiled code instead")
+                # in the results too, not only on stderr: a CasADi whose instruction set the
+                # emitter does not know is a slower path a user should see in backend_detail
+                self.backend_detail += f"; no C kernel: {' '.join(why_not.split())}"
         else:
             self._integrator = cvodes_chunk(self.loop, self.output_dt, self.chunk, self.dt,
                                             self.rtol, self.atol)
