@@ -26,7 +26,7 @@ from .results import SimulationResult
 from .scenarios import load_scenario
 from .sim.single import Simulator
 
-__all__ = ["PAPER_FIGURES", "RunSpec", "Reproduction", "reproduce", "eso_metrics"]
+__all__ = ["PAPER_FIGURES", "RunSpec", "Reproduction", "reproduce", "eso_metrics", "error_text"]
 
 PAPER_FIGURES = {
     "max_abs_error_m": {
@@ -79,6 +79,16 @@ def eso_metrics(result: SimulationResult, load_step_start: float, load_sine_star
         "eso_step_max_error_N": float(err[step].max()) if step.any() else float("nan"),
         "eso_sine_max_error_N": float(err[sine].max()) if sine.any() else float("nan"),
     }
+
+
+def error_text(row: dict) -> str:
+    """Max |e| of a reproduction row in mm, to the digits its convergence supports: 4 significant
+    digits, 3 when halving the step moves it by more than :data:`CONVERGED` (the paper-faithful
+    law chatters at its step: its 4th digit differs between hosts whose libm differ in the last
+    bits, 0.008178 and 0.008180 mm at high speed, same library versions)."""
+    halving = row.get("halving_rel_change")
+    digits = 3 if halving is not None and halving > CONVERGED else 4
+    return f"{1e3 * row['max_abs_error_m']:.{digits}g}"
 
 
 @dataclass
@@ -136,7 +146,7 @@ class Reproduction:
             peso = r.get("paper_eso_N", "-") if not r.get("shortened") else "-"
             lines.append(
                 f"| {r['controller']} | {r['scenario']} | {r['method']}, {r['dt']:g} | "
-                f"{1e3 * r['max_abs_error_m']:.4g} | {paper_text} | {verdict} "
+                f"{error_text(r)} | {paper_text} | {verdict} "
                 f"| {conv} | {eso} | {peso} | {r['wall_s']:.2f} |"
             )
         return "\n".join(lines) + "\n"

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from ehopt.cli import main
-from ehopt.reproduce import PAPER_FIGURES, RunSpec, default_runs, reproduce
+from ehopt.reproduce import PAPER_FIGURES, RunSpec, default_runs, error_text, reproduce
 
 
 def test_short_pipeline_writes_table_json_and_figures(tmp_path, capsys):
@@ -77,7 +77,7 @@ def test_readme_paper_faithful_rows_are_current(name):
     repro = reproduce(None, runs=[RunSpec("rbfsmeso", "rk4", 5e-6)], plots=False)
     for row in repro.rows:
         cells = readme[("rbfsmeso", row["scenario"])]
-        assert cells[3] == f"{1e3 * row['max_abs_error_m']:.4g}"
+        assert cells[3] == error_text(row)
         assert cells[6] == f"{100 * row['halving_rel_change']:.2g} % (not converged)"
 
 
@@ -127,3 +127,39 @@ def test_paper_faithful_law_with_cvodes_low_speed():
     assert row["status"] == "ok"
     assert row["max_abs_error_m"] <= PAPER_FIGURES["max_abs_error_m"][("rbfsmeso", "low-speed")]
 
+
+
+def _main_job_rows():
+    """The rows of ``results/reproduction.json`` when the README's first command made it (CI runs
+    it before the tests): default runs, 20 s, not shortened; else None."""
+    path = Path(__file__).resolve().parents[1] / "results" / "reproduction.json"
+    if not path.is_file():
+        return None
+    data = json.loads(path.read_text())
+    prov = data.get("provenance", {})
+    default = [{"controller": r.controller, "method": r.method, "dt": r.dt}
+               for r in default_runs()]
+    if data.get("shortened") or prov.get("duration") is not None or prov.get("runs") != default:
+        return None
+    return {(r["controller"], r["scenario"]): r for r in data["rows"]}
+
+
+@pytest.mark.parametrize("name", DOCS_WITH_THE_TABLE)
+def test_readme_table_is_the_main_jobs_output(name):
+    """Every row of the reproduction table, the paper-faithful ones included (whose 20 s runs at
+    5e-6 s are otherwise only checked by the slow test above), against what `ehopt reproduce
+    --out results` wrote: in CI that command runs just before the tests, so this guards the
+    README's main result at no cost. Elsewhere it needs a results/ folder of the default job."""
+    rows = _main_job_rows()
+    if rows is None:
+        pytest.skip("no results/ of the default `ehopt reproduce --out results` (CI makes it)")
+    readme = _readme_rows(name)
+    assert set(readme) == set(rows), (set(readme), set(rows))
+    for key, row in rows.items():
+        cells = readme[key]
+        assert cells[3] == error_text(row), (key, cells[3], "results/ is stale or the README is")
+        if key[0] == "rbfsmeso":  # the not-converged column, as `ehopt reproduce` prints it
+            assert cells[6] == f"{100 * row['halving_rel_change']:.2g} % (not converged)", key
+        if "eso_step_max_error_N" in row:
+            eso = f"{row['eso_step_max_error_N']:.0f} / {row['eso_sine_max_error_N']:.0f}"
+            assert cells[7] == eso, (key, cells[7], eso)

@@ -240,7 +240,11 @@ def run_command(args) -> int:
     problem = _problem(args)
     unc = _uncertainty(args, problem)
     out = check_output_dir(args.out) if args.out is not None else None
-    estimate(problem, unc, force=args.force)
+    plan = estimate(problem, unc, force=args.force)
+    if plan.seconds > 60:  # said before the work starts (montecarlo does the same)
+        rounds = "" if unc is None else f" if all {unc.rounds} rounds run"
+        print(f"ehopt tune: estimated {plan.describe()}{rounds} (solver and certificate "
+              "time not counted)", file=sys.stderr, flush=True)
     opts = {} if args.max_iter is None else {"max_iter": args.max_iter}
     if unc is not None:
         from .outer import robust_problem
