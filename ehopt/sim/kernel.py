@@ -27,10 +27,14 @@ __all__ = ["Kernel", "build_kernel", "aligned_empty", "step_functions", "time_fu
            "LANE_MULTIPLE"]
 
 KERNEL_FLAGS = ("-O3", "-march=native", "-fopenmp-simd", "-fno-math-errno",
-                "-mprefer-vector-width=512", "-fPIC", "-shared")
+                "-fno-trapping-math", "-mprefer-vector-width=512", "-fPIC", "-shared")
 """No -ffast-math: it would let the compiler assume finite numbers and reorder sums. 512-bit
 vectors where the CPU has AVX-512 (8 samples per instruction; about 15 % less CPU time than 256-bit
-on this machine for rbfsmeso-corrected, measured by CPU time)."""
+on this machine for rbfsmeso-corrected, measured by CPU time). ``-fno-trapping-math``: nothing
+reads the floating-point exception flags, and with trapping math GCC will not evaluate both sides
+of the law's selects (``c ? a : 0``) without masked vectors, so on AVX2 CPUs (no AVX-512) the
+sample loop stayed scalar (seen 2026-12-21, AMD EPYC: 1.03x the CPU of one run per sample); the
+values are IEEE either way (no reassociation, no finite-math assumption)."""
 
 SINGLE_FLAGS = ("-O3", "-march=native", "-ffp-contract=off", "-fno-math-errno", "-fPIC",
                 "-shared")
