@@ -235,6 +235,8 @@ def test_fit_recovers_the_truth_within_three_sigma(synthetic):
     start = ParamSet(PlantParams(), RigParams())
     res = identify(_logs(synthetic, (0, 1)), start, FIELDS)
     assert res.success
+    # the start (10 % off) is far in std, and the cost there agrees with the covariance
+    assert res.covariance.start_check["trusted"], res.covariance.start_check
     for name, e in res.estimates.items():
         truth = getattr(TRUTH, name)
         assert abs(e["value"] - truth) <= 3 * e["std"], (name, e, truth)

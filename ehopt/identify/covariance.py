@@ -18,11 +18,19 @@ largest share of that direction is named, with the excitation that would identif
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Covariance", "covariance", "EXCITATION", "UNIDENTIFIABLE_STD"]
+__all__ = ["Covariance", "covariance", "EXCITATION", "UNIDENTIFIABLE_STD", "LOCAL_RATIO"]
+
+LOCAL_RATIO = 0.1
+"""If the cost at the start rose above the optimum's by less than this fraction of the rise
+the covariance predicts (``0.5 d' Cov^-1 d``, ``d`` the step from the start), the cost is far
+from the covariance's quadratic: the standard deviations are not to be trusted."""
+LOCAL_MIN_SIGMA = 3.0
+"""...and only when the start is beyond this many (joint) standard deviations of the optimum,
+and the warning names the fields whose start is beyond it on their own."""
 
 UNIDENTIFIABLE_STD = 0.5
 """Relative standard deviation (along an eigen-direction of the information) above which a
@@ -76,6 +84,46 @@ class Covariance:
     eigenvectors: np.ndarray
     warnings: list
     weak: list
+    start_check: dict = field(default_factory=dict)
+
+    def check_start(self, theta: np.ndarray, rise: float, fields: tuple[str, ...]) -> None:
+        """Compare ``rise``, the cost at the start (log parameters 0, node states fitted) minus
+        the cost at the optimum ``theta``, with the rise the covariance predicts; warn (and
+        record in :attr:`start_check`) when the actual rise is below :data:`LOCAL_RATIO` of it.
+
+        Under the covariance's own assumptions (a quadratic cost around the optimum, white
+        noise of the estimated levels) the two agree; a far smaller actual rise means the
+        cost is flat along the way back to the start (a ridge or another basin), so the
+        data do not pin the estimate as tightly as its standard deviation says.
+        """
+        theta = np.asarray(theta, dtype=float)
+        predicted = 0.5 * float(theta @ np.linalg.solve(self.theta, theta))
+        # |start - value| / std in the field's unit (value = start e^theta, std = value
+        # std(theta)): the distance the printed estimate and standard deviation show
+        sigmas = np.abs(1.0 - np.exp(-theta)) / np.sqrt(np.clip(np.diag(self.theta), 1e-300,
+                                                                 None))
+        far = [fields[j] for j in np.argsort(-sigmas) if sigmas[j] > LOCAL_MIN_SIGMA]
+        trusted = not (predicted > 0.5 * LOCAL_MIN_SIGMA**2 and rise < LOCAL_RATIO * predicted)
+        self.start_check = {"rise": float(rise), "predicted_rise": predicted,
+                            "trusted": bool(trusted),
+                            "start_sigmas": {n: float(s) for n, s in zip(fields, sigmas)}}
+        if trusted:
+            return
+        names = ", ".join(f"{n} ({sigmas[fields.index(n)]:.3g} std)" for n in far) or \
+            "the fitted fields jointly"
+        remedy = ("a longer log or a richer excitation (ehopt identify --design-input) "
+                  "pins them")
+        if rise < 0:
+            self.warnings.append(
+                f"the fit ended in a worse minimum than the start: the cost at the start is "
+                f"{-rise:.3g} below the optimum's (chi^2 / 2); the estimates of {names} and "
+                f"their standard deviations are not to be trusted; {remedy}")
+            return
+        self.warnings.append(
+            f"the standard deviations are not to be trusted: the cost at the start is only "
+            f"{rise:.3g} above the optimum's (chi^2 / 2), where the covariance predicts "
+            f"{predicted:.3g}; the cost is flat along the way back to the start for {names} "
+            f"(a ridge or another minimum); {remedy}")
 
     def correlation(self) -> np.ndarray:
         d = np.sqrt(np.clip(np.diag(self.theta), 1e-300, None))

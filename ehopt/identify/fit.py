@@ -212,6 +212,7 @@ class IdentifyResult:
             "identifiability": {
                 "eigenvalues": self.covariance.eigenvalues.tolist(),
                 "unidentifiable": list(self.covariance.weak),
+                "start_check": dict(self.covariance.start_check),
             },
             "warnings": self.warnings,
             "initial_states": self.initial_states,
@@ -276,7 +277,19 @@ def _staged(pb: Problem, pre_spec: ModelSpec, logs, base, sigma, theta0, bounds,
                       progress=status)
     sol = pb.solve(pb.pack(theta0, first.states), bounds, max_iter=max_iter, verbose=verbose,
                    progress=status)
-    return sol, first.iterations + sol.iterations, first.solve_s + sol.solve_s
+    return sol, first.iterations + sol.iterations, first.solve_s + sol.solve_s, (pre, first.w)
+
+
+def _objective_at(pre: Problem, w, noise: dict[str, float]) -> float:
+    """``pre``'s objective at ``w`` with the channels weighed by ``noise`` instead of the
+    levels ``pre`` was solved with (the node states are not re-optimised for the new weights,
+    so this is an upper bound of the cost at ``pre``'s parameters)."""
+    total = 0.0
+    for _, E, _ in pre.values(w):
+        for c, name in enumerate(CHANNELS):
+            if pre.sigma.get(name) and noise.get(name):
+                total += float(np.sum((E[c] * pre.sigma[name] / noise[name]) ** 2))
+    return 0.5 * total
 
 
 def _plant_of(vector, n: int) -> PlantParams:
@@ -351,11 +364,11 @@ def identify(logs: list[Log], params: ParamSet | None = None, fields=None, *,
         # coarse to fine: the parameters first from a few windows of the logs (a fifth of the
         # rows), so that the expensive passes over whole logs start near the solution
         sub = Problem(spec, windows, **opts)
-        sol, k, t = _staged(sub, pre_spec, windows, base, sigma, theta0, (lo, hi), opts,
+        sol, k, t, _ = _staged(sub, pre_spec, windows, base, sigma, theta0, (lo, hi), opts,
                             max_iter, verbose, status)
         theta0, iterations, solve_s = np.clip(sol.theta, lo, hi), k, t
-    sol, k, t = _staged(pb, pre_spec, logs, base, sigma, theta0, (lo, hi), opts, max_iter,
-                        verbose, status)
+    sol, k, t, at_theta0 = _staged(pb, pre_spec, logs, base, sigma, theta0, (lo, hi), opts,
+                                   max_iter, verbose, status)
     iterations, solve_s = iterations + k, solve_s + t
     n_free = pb.n_w - pb.n_g
     noise = _noise_from_residuals(pb, sol.w, sigma, n_free)
@@ -369,6 +382,11 @@ def identify(logs: list[Log], params: ParamSet | None = None, fields=None, *,
         noise = _noise_from_residuals(pb, sol.w, noise, n_free)
     pb.set_data(base, noise)
     cov = covariance(pb, sol.w, spec.fit)
+    if not windows:
+        # the first pass held the parameters at the start: the cost there, against the rise
+        # the covariance predicts (a long log's first whole-log pass starts elsewhere)
+        cov.check_start(sol.theta, _objective_at(*at_theta0, noise) - pb.objective(sol.w),
+                        spec.fit)
     rms, trajectories, x0 = [], [], []
     for lay, (traj, _, _) in zip(pb.layouts, pb.values(sol.w)):
         log = lay.log
