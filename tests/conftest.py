@@ -82,7 +82,8 @@ os.environ["EHOPT_CACHE_DIR"] = _SESSION_CACHE
 FIRST = ("test_cli_robust.py", "test_montecarlo_answers.py", "test_studies.py",
          "test_benchmarks.py", "test_verify.py", "test_soundness.py", "test_tune.py",
          "test_robust_studies.py", "test_accuracy.py", "test_verify_input.py", "test_rig.py",
-         "test_tune_studies.py", "test_identify.py", "test_interval.py", "test_reproduce.py",
+         "test_tune_studies.py", "test_identify.py", "test_identify_start_check.py",
+         "test_interval.py", "test_reproduce.py",
          "test_layering.py", "test_robust_sensitivity.py", "test_montecarlo.py",
          "test_montecarlo_fallback.py", "test_figures.py", "test_redteam.py",
          "test_output_columns.py")

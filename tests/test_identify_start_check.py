@@ -6,11 +6,12 @@ deviations of under 1 %: the cost at the start (the truth here) is a few units o
 above the optimum's where the covariance predicts ~1e5. The warning must say so.
 """
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from ehopt.cli import main
-from ehopt.identify import identify, load_log
 from ehopt.identify.covariance import LOCAL_RATIO, Covariance
 from ehopt.rig import load_params
 
@@ -54,21 +55,27 @@ def test_a_start_within_three_std_is_not_judged():
     assert cov.start_check["trusted"] and not cov.warnings
 
 
-@pytest.mark.slow
-def test_short_rig_log_warns_that_the_valve_std_cannot_be_trusted(tmp_path):
-    """About 15-25 s (loaded): a 2 s rig log and the nine-field fit."""
+def test_short_rig_log_warns_and_the_flat_cost_study_shows_why(tmp_path):
+    """A 2 s rig log (about 15 s): the nine-field fit lands far from the truth in reported std,
+    the start check says so, and `studies/identify_flat_cost.py` (run here, so it cannot rot)
+    shows the cost toward the truth rising far less than the covariance predicts."""
+    import json
+    import subprocess
+    import sys
+
     out = tmp_path / "run"
     assert main(["simulate", "--params", "rig", "--scenario", "high-speed", "--controller",
                  "pid", "--duration", "2", "--out", str(out)]) == 0
-    start = load_params("rig")
-    log = load_log(out / "pid-high-speed.csv", start.plant, start.rig.valve_bandwidth)
-    res = identify([log], start)
-    est = res.estimates
-    truth = start.rig.valve_bandwidth
+    study = Path(__file__).resolve().parents[1] / "studies" / "identify_flat_cost.py"
+    subprocess.run([sys.executable, str(study), str(out / "pid-high-speed.csv"),
+                    str(tmp_path / "study")], check=True, capture_output=True)
+    data = json.loads((tmp_path / "study" / "identify_flat_cost.json").read_text())
+    est, truth = data["estimates"], load_params("rig").rig.valve_bandwidth
     # the failure being guarded: far from the truth in reported std
     assert abs(est["valve_bandwidth"]["value"] - truth) > 10 * est["valve_bandwidth"]["std"]
-    check = res.covariance.start_check
+    check = data["start_check"]
     assert not check["trusted"] and check["rise"] < LOCAL_RATIO * check["predicted_rise"]
-    text = " ".join(res.warnings)
-    assert "not to be trusted" in text and "valve_bandwidth" in text
-    assert "valve_damping" in text
+    text = " ".join(data["warnings"])
+    assert "not to be trusted" in text and "valve_bandwidth" in text and "valve_damping" in text
+    last = data["profile"][-1]  # all the way back to the start (the truth)
+    assert last["t"] == 1.0 and last["rise"] < LOCAL_RATIO * last["predicted_rise"]
